@@ -22,7 +22,8 @@ pub enum Activity {
 /// A reading of the encoders.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Sample {
-    /// Cumulative left encoder ticks.
+    /// Cumulative left encoder ticks (from any origin: the dispatcher reports counts relative
+    /// to the reading when the session opened).
     pub left: i32,
     /// Cumulative right encoder ticks.
     pub right: i32,
@@ -45,8 +46,9 @@ pub trait Robot {
     fn stop(&mut self, now_us: u64);
     /// Bring the motion up to `now_us` and read the encoders.
     fn sample(&mut self, now_us: u64) -> Sample;
-    /// Reset the encoder counts to zero (a new session starts counting from zero).
-    fn reset_encoders(&mut self);
+    /// Highest wheel speed accepted, ticks per second (the same as `info().max_speed`, but
+    /// cheap: it is checked on every motion command).
+    fn max_speed(&self) -> u16;
     /// When the current motion is expected to end (so a driver can sleep until then).
     /// `None` when idle or unknown.
     fn next_event_us(&self) -> Option<u64> {

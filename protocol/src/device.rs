@@ -1,0 +1,361 @@
+//! The device side of the protocol as a sans-IO state machine.
+//!
+//! [`Dispatcher`] turns received bytes and the passage of time into reply frames and calls on a
+//! [`Robot`]. It owns everything that must behave identically on every device: the session,
+//! sequence numbers and duplicate suppression, the reply cache, argument checks, the watchdog
+//! and the deferred reply of `Move`. A device (the emulator, the NXT bridge, a microcontroller)
+//! only supplies a `Robot` and moves bytes.
+
+use crate::frame::{decode_payload, Accumulator, FrameBuf, RawFeed};
+use crate::message::*;
+use crate::robot::{Activity, Robot, Sample};
+
+/// How many replies are kept for retransmitted requests.
+pub const REPLY_CACHE: usize = 8;
+
+/// Width of the duplicate-suppression window in sequence numbers: a request up to this far
+/// behind the newest one is recognised as seen or not; anything older is dropped as stale.
+pub const SEQ_WINDOW: u16 = 64;
+
+/// Counters a device can show for diagnostics.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DeviceStats {
+    /// Frames with a good CRC.
+    pub frames: u32,
+    /// Frames rejected by COBS, length or CRC checks.
+    pub corrupt: u32,
+    /// Over-long frames.
+    pub overflows: u32,
+    /// Requests executed.
+    pub executed: u32,
+    /// Retransmitted requests answered from the cache (or ignored while their `Move` runs).
+    pub duplicates: u32,
+    /// Requests dropped as older than the duplicate window.
+    pub stale: u32,
+    /// Watchdog trips.
+    pub watchdog_trips: u32,
+}
+
+/// Sliding window of recently seen sequence numbers (as in RFC 4303 anti-replay): requests can
+/// be reordered by retransmission, so "older than the newest" does not mean "already seen".
+#[derive(Debug, Clone, Copy, Default)]
+struct SeqWindow {
+    newest: Option<u16>,
+    /// Bit i set: `newest - i` was seen.
+    seen: u64,
+}
+
+enum SeqCheck {
+    New,
+    Seen,
+    Stale,
+}
+
+impl SeqWindow {
+    fn check_and_mark(&mut self, seq: u16) -> SeqCheck {
+        let Some(newest) = self.newest else {
+            self.newest = Some(seq);
+            self.seen = 1;
+            return SeqCheck::New;
+        };
+        let ahead = seq.wrapping_sub(newest);
+        if ahead != 0 && ahead < 0x8000 {
+            // Newer: slide the window.
+            self.seen = if u32::from(ahead) >= 64 { 0 } else { self.seen << ahead };
+            self.seen |= 1;
+            self.newest = Some(seq);
+            return SeqCheck::New;
+        }
+        let behind = newest.wrapping_sub(seq);
+        if behind >= SEQ_WINDOW {
+            return SeqCheck::Stale;
+        }
+        let bit = 1u64 << behind;
+        if self.seen & bit != 0 {
+            SeqCheck::Seen
+        } else {
+            self.seen |= bit;
+            SeqCheck::New
+        }
+    }
+}
+
+/// The device-side protocol engine. See the module docs.
+#[derive(Debug)]
+pub struct Dispatcher {
+    acc: Accumulator,
+    session: bool,
+    /// Armed watchdog period in µs.
+    armed_us: Option<u64>,
+    tripped: bool,
+    last_rx_us: u64,
+    window: SeqWindow,
+    cache: [Option<Reply>; REPLY_CACHE],
+    cache_next: usize,
+    /// The `Move` whose deferred reply is outstanding.
+    pending_move: Option<u16>,
+    done_seq: u16,
+    /// The encoders' reading when the session opened: reports count from there.
+    origin: (i32, i32),
+    stats: DeviceStats,
+}
+
+impl Default for Dispatcher {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Dispatcher {
+    /// A dispatcher with no session.
+    pub fn new() -> Self {
+        Dispatcher {
+            acc: Accumulator::new(),
+            session: false,
+            armed_us: None,
+            tripped: false,
+            last_rx_us: 0,
+            window: SeqWindow::default(),
+            cache: Default::default(),
+            cache_next: 0,
+            pending_move: None,
+            done_seq: 0,
+            origin: (0, 0),
+            stats: DeviceStats::default(),
+        }
+    }
+
+    /// Diagnostic counters.
+    pub fn stats(&self) -> &DeviceStats {
+        &self.stats
+    }
+
+    /// Whether a host has opened a session.
+    pub fn in_session(&self) -> bool {
+        self.session
+    }
+
+    /// Feed bytes received from the host. Each call of `out` is one whole reply frame,
+    /// delimiter included.
+    pub fn handle_input<R: Robot>(
+        &mut self,
+        input: &[u8],
+        now_us: u64,
+        robot: &mut R,
+        out: &mut impl FnMut(&[u8]),
+    ) {
+        let mut rest = input;
+        while !rest.is_empty() {
+            let (raw, remaining) = self.acc.feed_raw(rest);
+            rest = remaining;
+            // Copy the payload out so the accumulator is free while we act on it.
+            let mut payload = [0u8; crate::frame::MAX_PAYLOAD];
+            let len = match raw {
+                RawFeed::Consumed => break,
+                RawFeed::Overflow => {
+                    self.stats.overflows += 1;
+                    continue;
+                }
+                RawFeed::Corrupt(_) => {
+                    self.stats.corrupt += 1;
+                    continue;
+                }
+                RawFeed::Payload(p) => {
+                    payload[..p.len()].copy_from_slice(p);
+                    p.len()
+                }
+            };
+            // Any frame with a good CRC proves the host is alive.
+            self.stats.frames += 1;
+            self.last_rx_us = now_us;
+            match decode_payload::<Request>(&payload[..len]) {
+                Ok(req) => self.on_request(req, now_us, robot, out),
+                Err(_) => {
+                    // The CRC is good, so the host sent something we do not know. If the
+                    // sequence number at its head decodes, tell the host so.
+                    if let Ok((seq, _)) = postcard::take_from_bytes::<u16>(&payload[..len]) {
+                        self.reply(Reply { seq, response: Response::Error(ErrorCode::UnknownMessage) }, out);
+                    }
+                }
+            }
+        }
+        self.finish_move_if_done(now_us, robot, out);
+    }
+
+    /// Let time pass: trips the watchdog and sends the deferred reply of a finished `Move`.
+    pub fn poll<R: Robot>(&mut self, now_us: u64, robot: &mut R, out: &mut impl FnMut(&[u8])) {
+        if let Some(period) = self.armed_us {
+            if now_us.saturating_sub(self.last_rx_us) > period {
+                robot.stop(now_us);
+                self.armed_us = None;
+                self.tripped = true;
+                self.stats.watchdog_trips += 1;
+                self.finish_move(now_us, robot, out);
+            }
+        }
+        self.finish_move_if_done(now_us, robot, out);
+    }
+
+    /// The latest time by which [`poll`](Self::poll) must run next.
+    pub fn next_deadline<R: Robot>(&self, robot: &R) -> Option<u64> {
+        let watchdog = self.armed_us.map(|p| self.last_rx_us + p + 1);
+        let motion = if self.pending_move.is_some() { robot.next_event_us() } else { None };
+        match (watchdog, motion) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
+    }
+
+    /// The host went away (the port closed): stop the motors and end the session, so nothing
+    /// from it can be replayed to the next host.
+    pub fn disconnect<R: Robot>(&mut self, now_us: u64, robot: &mut R) {
+        robot.stop(now_us);
+        self.reset_session();
+        self.session = false;
+        self.acc.reset();
+    }
+
+    fn reset_session(&mut self) {
+        self.armed_us = None;
+        self.tripped = false;
+        self.window = SeqWindow::default();
+        self.cache = Default::default();
+        self.pending_move = None;
+        self.done_seq = 0;
+    }
+
+    fn on_request<R: Robot>(&mut self, req: Request, now_us: u64, robot: &mut R, out: &mut impl FnMut(&[u8])) {
+        let Request { seq, command } = req;
+        if let Command::Hello { version } = command {
+            // Always executed: a new host must be able to start over whatever came before.
+            self.stats.executed += 1;
+            robot.stop(now_us);
+            self.finish_move(now_us, robot, out);
+            self.reset_session();
+            if version != PROTOCOL_VERSION {
+                self.session = false;
+                let supported = PROTOCOL_VERSION;
+                return self.reply(Reply { seq, response: Response::Error(ErrorCode::VersionMismatch { supported }) }, out);
+            }
+            self.session = true;
+            self.window.check_and_mark(seq);
+            let s = robot.sample(now_us);
+            self.origin = (s.left, s.right);
+            let info = robot.info();
+            return self.reply(Reply { seq, response: Response::Hello(info) }, out);
+        }
+        match self.window.check_and_mark(seq) {
+            SeqCheck::Stale => {
+                self.stats.stale += 1;
+                return;
+            }
+            SeqCheck::Seen => {
+                self.stats.duplicates += 1;
+                // Resend the cached reply; a Move still running has none yet and will answer
+                // when it ends.
+                if let Some(reply) = self.cache.iter().flatten().find(|r| r.seq == seq).cloned() {
+                    send(&reply, out);
+                }
+                return;
+            }
+            SeqCheck::New => {}
+        }
+        self.stats.executed += 1;
+        let response = match command {
+            Command::Hello { .. } => return, // handled above
+            Command::Ping => Response::Pong,
+            Command::Stop => {
+                robot.stop(now_us);
+                self.finish_move(now_us, robot, out);
+                Response::Report(self.report(robot.sample(now_us)))
+            }
+            _ if !self.session => Response::Error(ErrorCode::NoSession),
+            Command::GetReport => Response::Report(self.report(robot.sample(now_us))),
+            Command::ArmWatchdog { period_ms } => {
+                if period_ms == 0 || period_ms > 60_000 {
+                    Response::Error(ErrorCode::BadArgument)
+                } else {
+                    self.armed_us = Some(u64::from(period_ms) * 1000);
+                    self.tripped = false;
+                    Response::Report(self.report(robot.sample(now_us)))
+                }
+            }
+            Command::Move { left, right, speed } => {
+                let max = robot.max_speed();
+                if self.armed_us.is_none() {
+                    Response::Error(ErrorCode::NotArmed)
+                } else if speed == 0 || speed > max {
+                    Response::Error(ErrorCode::BadArgument)
+                } else {
+                    // A new motion pre-empts the old one, which gets its reply now.
+                    self.finish_move(now_us, robot, out);
+                    robot.start_move(left, right, speed, now_us);
+                    self.pending_move = Some(seq);
+                    self.finish_move_if_done(now_us, robot, out);
+                    return;
+                }
+            }
+            Command::SetSpeed { left, right } => {
+                let max = robot.max_speed();
+                if self.armed_us.is_none() {
+                    Response::Error(ErrorCode::NotArmed)
+                } else if left.unsigned_abs() > max || right.unsigned_abs() > max {
+                    Response::Error(ErrorCode::BadArgument)
+                } else {
+                    self.finish_move(now_us, robot, out);
+                    robot.set_speed(left, right, now_us);
+                    Response::Report(self.report(robot.sample(now_us)))
+                }
+            }
+        };
+        self.reply(Reply { seq, response }, out);
+    }
+
+    fn finish_move_if_done<R: Robot>(&mut self, now_us: u64, robot: &mut R, out: &mut impl FnMut(&[u8])) {
+        if self.pending_move.is_some() && robot.sample(now_us).activity != Activity::Moving {
+            self.finish_move(now_us, robot, out);
+        }
+    }
+
+    /// Send the deferred reply of the pending `Move`, whatever state the robot is in now.
+    fn finish_move<R: Robot>(&mut self, now_us: u64, robot: &mut R, out: &mut impl FnMut(&[u8])) {
+        if let Some(seq) = self.pending_move.take() {
+            self.done_seq = seq;
+            let report = self.report(robot.sample(now_us));
+            self.reply(Reply { seq, response: Response::Report(report) }, out);
+        }
+    }
+
+    fn report(&self, s: Sample) -> Report {
+        let state = if self.tripped {
+            MotionState::WatchdogTripped
+        } else {
+            match s.activity {
+                Activity::Idle => MotionState::Idle,
+                Activity::Moving => MotionState::Moving,
+                Activity::Stalled => MotionState::Stalled,
+            }
+        };
+        Report {
+            left: s.left.wrapping_sub(self.origin.0),
+            right: s.right.wrapping_sub(self.origin.1),
+            // The wire clock is 32 bits of microseconds; truncation is the documented wrap.
+            time_us: s.time_us as u32,
+            state,
+            done_seq: self.done_seq,
+        }
+    }
+
+    fn reply(&mut self, reply: Reply, out: &mut impl FnMut(&[u8])) {
+        send(&reply, out);
+        self.cache[self.cache_next] = Some(reply);
+        self.cache_next = (self.cache_next + 1) % REPLY_CACHE;
+    }
+}
+
+fn send(reply: &Reply, out: &mut impl FnMut(&[u8])) {
+    // Every Reply fits MAX_PAYLOAD by construction (derived from its MaxSize).
+    if let Ok(frame) = FrameBuf::new(reply) {
+        out(frame.as_bytes());
+    }
+}
