@@ -118,6 +118,12 @@ impl FrameBuf {
     }
 }
 
+impl core::fmt::Debug for FrameBuf {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "FrameBuf({:02X?})", self.as_bytes())
+    }
+}
+
 /// Decode a postcard payload strictly: the whole payload must be consumed.
 pub fn decode_payload<T: DeserializeOwned>(payload: &[u8]) -> Result<T, FrameError> {
     match postcard::take_from_bytes::<T>(payload) {

@@ -9,10 +9,6 @@ pub mod host;
 pub mod message;
 pub mod robot;
 
-#[cfg(feature = "tokio")]
-pub mod codec;
-#[cfg(feature = "tokio")]
-pub mod client;
 
 pub use frame::{Accumulator, Feed, FrameError, MAX_FRAME, MAX_PAYLOAD};
 pub use message::*;
