@@ -1,0 +1,3 @@
+//! `sim-device`: the emulated robot on a pseudo-terminal.
+
+fn main() {}
