@@ -15,7 +15,7 @@ pub const REPLY_CACHE: usize = 8;
 
 /// Width of the duplicate-suppression window in sequence numbers: a request up to this far
 /// behind the newest one is recognised as seen or not; anything older is dropped as stale.
-pub const SEQ_WINDOW: u16 = 64;
+pub const SEQ_WINDOW: u8 = 64;
 
 /// Counters a device can show for diagnostics.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -40,7 +40,7 @@ pub struct DeviceStats {
 /// be reordered by retransmission, so "older than the newest" does not mean "already seen".
 #[derive(Debug, Clone, Copy, Default)]
 struct SeqWindow {
-    newest: Option<u16>,
+    newest: Option<u8>,
     /// Bit i set: `newest - i` was seen.
     seen: u64,
 }
@@ -52,16 +52,17 @@ enum SeqCheck {
 }
 
 impl SeqWindow {
-    fn check_and_mark(&mut self, seq: u16) -> SeqCheck {
+    fn check_and_mark(&mut self, seq: u8) -> SeqCheck {
         let Some(newest) = self.newest else {
             self.newest = Some(seq);
             self.seen = 1;
             return SeqCheck::New;
         };
+        // Serial-number arithmetic (RFC 1982) on 8 bits: up to 127 ahead is newer.
         let ahead = seq.wrapping_sub(newest);
-        if ahead != 0 && ahead < 0x8000 {
+        if ahead != 0 && ahead < 0x80 {
             // Newer: slide the window.
-            self.seen = if u32::from(ahead) >= 64 { 0 } else { self.seen << ahead };
+            self.seen = if ahead >= 64 { 0 } else { self.seen << ahead };
             self.seen |= 1;
             self.newest = Some(seq);
             return SeqCheck::New;
@@ -93,8 +94,8 @@ pub struct Dispatcher {
     cache: [Option<Reply>; REPLY_CACHE],
     cache_next: usize,
     /// The `Move` whose deferred reply is outstanding.
-    pending_move: Option<u16>,
-    done_seq: u16,
+    pending_move: Option<u8>,
+    done_seq: u8,
     /// The encoders' reading when the session opened: reports count from there.
     origin: (i32, i32),
     stats: DeviceStats,
@@ -173,7 +174,7 @@ impl Dispatcher {
                 Err(_) => {
                     // The CRC is good, so the host sent something we do not know. If the
                     // sequence number at its head decodes, tell the host so.
-                    if let Ok((seq, _)) = postcard::take_from_bytes::<u16>(&payload[..len]) {
+                    if let Ok((seq, _)) = postcard::take_from_bytes::<u8>(&payload[..len]) {
                         self.reply(Reply { seq, response: Response::Error(ErrorCode::UnknownMessage) }, out);
                     }
                 }

@@ -62,14 +62,14 @@ pub enum LinkEvent {
     /// The reply to request `seq`.
     Reply {
         /// Sequence number of the request.
-        seq: u16,
+        seq: u8,
         /// The device's answer.
         response: Response,
     },
     /// Request `seq` got no reply after every retry: the device is not answering.
     TimedOut {
         /// Sequence number of the request.
-        seq: u16,
+        seq: u8,
     },
     /// A received frame was rejected (it is also counted in [`LinkStats`]).
     Corrupt(FrameError),
@@ -84,7 +84,7 @@ pub enum LinkError {
 
 #[derive(Debug, Clone)]
 struct InFlight {
-    seq: u16,
+    seq: u8,
     frame: FrameBuf,
     /// When to retransmit (or give up); `None` until first transmitted.
     deadline_us: Option<u64>,
@@ -97,7 +97,7 @@ struct InFlight {
 #[derive(Debug)]
 pub struct HostLink {
     config: LinkConfig,
-    next_seq: u16,
+    next_seq: u8,
     in_flight: [Option<InFlight>; MAX_IN_FLIGHT],
     acc: Accumulator,
     events: Deque<LinkEvent, EVENTS>,
@@ -106,7 +106,7 @@ pub struct HostLink {
 
 impl HostLink {
     /// A link whose first request will carry `first_seq`.
-    pub fn new(config: LinkConfig, first_seq: u16) -> Self {
+    pub fn new(config: LinkConfig, first_seq: u8) -> Self {
         HostLink {
             config,
             next_seq: first_seq,
@@ -133,7 +133,7 @@ impl HostLink {
     }
 
     /// Queue a command; returns the sequence number its reply will carry.
-    pub fn send(&mut self, command: Command) -> Result<u16, LinkError> {
+    pub fn send(&mut self, command: Command) -> Result<u8, LinkError> {
         let slot = self.in_flight.iter().position(Option::is_none).ok_or(LinkError::Busy)?;
         let seq = self.next_seq;
         let timeout_us = self.config.timeout_us + command.busy_us();
@@ -152,7 +152,7 @@ impl HostLink {
     }
 
     /// Stop waiting for request `seq`; a late reply to it will count as unmatched.
-    pub fn abandon(&mut self, seq: u16) {
+    pub fn abandon(&mut self, seq: u8) {
         for slot in &mut self.in_flight {
             if slot.as_ref().is_some_and(|f| f.seq == seq) {
                 *slot = None;

@@ -10,5 +10,10 @@ pub mod message;
 pub mod robot;
 
 
+#[cfg(feature = "tokio")]
+pub mod client;
+#[cfg(feature = "tokio")]
+pub mod codec;
+
 pub use frame::{Accumulator, Feed, FrameError, MAX_FRAME, MAX_PAYLOAD};
 pub use message::*;

@@ -20,9 +20,10 @@ pub type Name = heapless::String<NAME_LEN>;
 /// Host → device: a command and the sequence number its reply will echo.
 #[derive(Serialize, Deserialize, MaxSize, Debug, Clone, PartialEq, Eq)]
 pub struct Request {
-    /// Sequence number, chosen by the host; a new command takes the next number (wrapping).
-    /// A retransmission reuses the number, which is how the device recognises it.
-    pub seq: u16,
+    /// Sequence number, chosen by the host; a new command takes the next number (wrapping
+    /// at 256; one byte keeps a motion step within 32 bytes on the wire). A retransmission
+    /// reuses the number, which is how the device recognises it.
+    pub seq: u8,
     /// What to do.
     pub command: Command,
 }
@@ -73,7 +74,7 @@ pub enum Command {
 #[derive(Serialize, Deserialize, MaxSize, Debug, Clone, PartialEq, Eq)]
 pub struct Reply {
     /// The sequence number of the request this answers.
-    pub seq: u16,
+    pub seq: u8,
     /// The answer.
     pub response: Response,
 }
@@ -146,7 +147,7 @@ pub struct DeviceInfo {
     /// What the device can do; see [`Capabilities`].
     pub capabilities: Capabilities,
     /// Battery voltage in millivolts, when the device measures it.
-    pub battery_mv: Option<u16>,
+    pub battery_mv: Option<u8>,
 }
 
 /// Motion state in a [`Report`].
@@ -175,7 +176,7 @@ pub struct Report {
     /// Motion state.
     pub state: MotionState,
     /// Sequence number of the last `Move` that ended (0 before any).
-    pub done_seq: u16,
+    pub done_seq: u8,
 }
 
 /// Why a request was not executed.
