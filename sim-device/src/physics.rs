@@ -751,7 +751,7 @@ impl Sim {
     fn first_contact(&self, seg: &Segment, a: f64, b: f64) -> Option<f64> {
         let speed = seg.speed();
         // Turning on the spot does not move the disc, so it can never collide.
-        if !(speed > 1e-15) || !(b > a) {
+        if speed.is_nan() || speed <= 1e-15 || a.is_nan() || b.is_nan() || b <= a {
             return None;
         }
         let axle = self.world.geometry.axle_track_cm;
