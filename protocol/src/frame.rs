@@ -317,7 +317,7 @@ mod tests {
 
     #[test]
     fn chunked_feeding_yields_the_same_frame() {
-        let req = Request { seq: 300, command: Command::Move { left: -45, right: 45, speed: 360 } };
+        let req = Request { seq: 200, command: Command::Move { left: -45, right: 45, speed: 360 } };
         let bytes = frame_of(&req);
         for chunk in [1usize, 7, 32] {
             let mut acc = Accumulator::new();

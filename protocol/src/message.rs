@@ -147,7 +147,7 @@ pub struct DeviceInfo {
     /// What the device can do; see [`Capabilities`].
     pub capabilities: Capabilities,
     /// Battery voltage in millivolts, when the device measures it.
-    pub battery_mv: Option<u8>,
+    pub battery_mv: Option<u16>,
 }
 
 /// Motion state in a [`Report`].
