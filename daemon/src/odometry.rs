@@ -1,0 +1,275 @@
+//! Dead reckoning from cumulative encoder ticks, integrated exactly in the paper's Eq. 9 frame.
+//!
+//! Frame: θ = 0 faces +y and θ grows counter-clockwise, so a forward distance ds at heading θ
+//! moves the robot by (−ds sin θ, ds cos θ). With constant wheel speeds over one motion the
+//! robot follows a circular arc: ds = c(φ_l + φ_r)/2, dθ = c(φ_r − φ_l)/b, radius R = ds/dθ, and
+//! in the body frame at the start of the motion the displacement is (−R(1 − cos dθ), R sin dθ).
+//!
+//! The robot repeats a handful of tick-delta pairs (the six actions), so the body-frame
+//! transform of each pair is computed once and cached; the heading is kept as a unit complex
+//! number, so a cached step costs a few multiplications and no trigonometry.
+
+use nalgebra::{Isometry2, UnitComplex, Vector2};
+use serde::{Deserialize, Serialize};
+
+/// Robot geometry in centimetres and encoder ticks.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Geometry {
+    /// Wheel radius c (cm).
+    pub wheel_radius: f64,
+    /// Axle track b: the distance between the wheels' contact points (cm).
+    pub axle_track: f64,
+    /// Encoder ticks per wheel revolution.
+    pub ticks_per_rev: u32,
+}
+
+impl Geometry {
+    /// The canonical LEGO geometry of brief §3: 2.8 cm tyres, 11.2 cm track, 360 ticks/rev.
+    pub const CANONICAL: Geometry = Geometry {
+        wheel_radius: 2.8,
+        axle_track: 11.2,
+        ticks_per_rev: 360,
+    };
+
+    /// Distance rolled by a wheel per tick (cm).
+    pub fn cm_per_tick(&self) -> f64 {
+        self.wheel_radius * std::f64::consts::TAU / f64::from(self.ticks_per_rev)
+    }
+
+    /// The exact body-frame transform of a motion that turned the wheels by the given ticks.
+    pub fn arc(&self, left: i32, right: i32) -> Isometry2<f64> {
+        let k = self.cm_per_tick();
+        let sl = k * f64::from(left);
+        let sr = k * f64::from(right);
+        let ds = 0.5 * (sl + sr);
+        let dtheta = (sr - sl) / self.axle_track;
+        // x = −R(1 − cos dθ) = −ds·(1 − cos dθ)/dθ and y = R sin dθ = ds·sin dθ/dθ, written with
+        // ratios that stay accurate as dθ → 0 (a straight move) instead of dividing by dθ.
+        let (x, y) = if dtheta.abs() < 1e-9 {
+            (-ds * dtheta * 0.5, ds)
+        } else {
+            let half = 0.5 * dtheta;
+            let s = half.sin();
+            (-ds * 2.0 * s * s / dtheta, ds * dtheta.sin() / dtheta)
+        };
+        Isometry2::from_parts(Vector2::new(x, y).into(), UnitComplex::new(dtheta))
+    }
+}
+
+/// A planar pose in the Eq. 9 frame (cm, radians).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Pose {
+    /// x (cm).
+    pub x: f64,
+    /// y (cm).
+    pub y: f64,
+    /// Heading θ (radians, 0 faces +y, counter-clockwise positive), in (−π, π].
+    pub theta: f64,
+}
+
+/// How many distinct tick-delta pairs the cache holds: the six actions, plus room for a few
+/// partial (stalled) motions before entries are recycled.
+const CACHE: usize = 8;
+
+/// Odometry state: the pose and the cache of body-frame transforms.
+#[derive(Debug, Clone)]
+pub struct Odometry {
+    geometry: Geometry,
+    pose: Isometry2<f64>,
+    last: (i32, i32),
+    keys: [(i32, i32); CACHE],
+    values: [Isometry2<f64>; CACHE],
+    used: usize,
+    next_victim: usize,
+}
+
+impl Odometry {
+    /// Starts at `start` with the encoders currently reading `ticks` (left, right).
+    pub fn new(geometry: Geometry, start: Pose, ticks: (i32, i32)) -> Self {
+        Odometry {
+            geometry,
+            pose: Isometry2::new(Vector2::new(start.x, start.y), start.theta),
+            last: ticks,
+            keys: [(0, 0); CACHE],
+            values: [Isometry2::identity(); CACHE],
+            used: 0,
+            next_victim: 0,
+        }
+    }
+
+    /// Pre-fills the cache with the given tick deltas (left, right), e.g. the six actions, so
+    /// that the first steps of an episode are as cheap as the rest.
+    pub fn warm(&mut self, deltas: &[(i32, i32)]) {
+        for &d in deltas {
+            let _ = self.transform(d);
+        }
+    }
+
+    /// Feeds new cumulative encoder readings (left, right); returns the new pose.
+    #[inline]
+    pub fn update(&mut self, ticks: (i32, i32)) -> (f64, f64) {
+        // Wrapping: cumulative counters may wrap on a long-running device; the difference of two
+        // readings is still right as long as one motion stays below 2³¹ ticks.
+        let d = (
+            ticks.0.wrapping_sub(self.last.0),
+            ticks.1.wrapping_sub(self.last.1),
+        );
+        self.last = ticks;
+        if d != (0, 0) {
+            let step = self.transform(d);
+            self.pose *= step;
+            // One Newton step keeps |heading| = 1 against rounding drift, without a sqrt.
+            self.pose.rotation.renormalize_fast();
+        }
+        (self.pose.translation.x, self.pose.translation.y)
+    }
+
+    #[inline]
+    fn transform(&mut self, d: (i32, i32)) -> Isometry2<f64> {
+        for k in 0..self.used {
+            if self.keys[k] == d {
+                return self.values[k];
+            }
+        }
+        self.insert(d)
+    }
+
+    #[cold]
+    fn insert(&mut self, d: (i32, i32)) -> Isometry2<f64> {
+        let t = self.geometry.arc(d.0, d.1);
+        let slot = if self.used < CACHE {
+            self.used += 1;
+            self.used - 1
+        } else {
+            // Keep the first six (normally the actions) and recycle the rest round-robin.
+            let s = 6 + self.next_victim % (CACHE - 6);
+            self.next_victim += 1;
+            s
+        };
+        self.keys[slot] = d;
+        self.values[slot] = t;
+        t
+    }
+
+    /// The current pose.
+    pub fn pose(&self) -> Pose {
+        Pose {
+            x: self.pose.translation.x,
+            y: self.pose.translation.y,
+            theta: self.pose.rotation.angle(),
+        }
+    }
+
+    /// The geometry.
+    pub fn geometry(&self) -> &Geometry {
+        &self.geometry
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::{FRAC_PI_2, PI};
+
+    const G: Geometry = Geometry::CANONICAL;
+
+    #[track_caller]
+    fn close(a: f64, b: f64) {
+        assert!((a - b).abs() < 1e-9, "{a} != {b}");
+    }
+
+    #[test]
+    fn forward_goes_plus_y() {
+        let mut o = Odometry::new(G, Pose::default(), (0, 0));
+        o.update((45, 45));
+        let p = o.pose();
+        close(p.x, 0.0);
+        close(p.y, 2.8 * PI / 4.0);
+        close(p.theta, 0.0);
+    }
+
+    #[test]
+    fn left_wheel_only_turns_right_clockwise() {
+        // Action 2 (right-forward): left wheel 45 ticks, right still. dθ = −c(π/4)/b = −π/16,
+        // R = ds/dθ with ds = c·π/8; pivot about the right wheel, so x > 0 (to the right).
+        let mut o = Odometry::new(G, Pose::default(), (0, 0));
+        o.update((45, 0));
+        let p = o.pose();
+        let dth = -PI / 16.0;
+        let ds = 2.8 * PI / 8.0;
+        let r = ds / dth;
+        close(p.theta, dth);
+        close(p.x, -r * (1.0 - dth.cos()));
+        close(p.y, r * dth.sin());
+        assert!(p.x > 0.0 && p.y > 0.0);
+    }
+
+    #[test]
+    fn spin_in_place_quarter_turn() {
+        // φ_r = −φ_l: pure rotation by c(φ_r − φ_l)/b. A quarter turn CCW needs
+        // c·2φ/b = π/2 → φ = π·b/(4c) = π rad = 180 ticks.
+        let mut o = Odometry::new(G, Pose::default(), (0, 0));
+        o.update((-180, 180));
+        let p = o.pose();
+        close(p.x, 0.0);
+        close(p.y, 0.0);
+        close(p.theta, FRAC_PI_2);
+        // Now forward goes −x (Eq. 9: ẋ = −c sin θ …).
+        o.update((-180 + 45, 180 + 45));
+        let p = o.pose();
+        close(p.x, -2.8 * PI / 4.0);
+        close(p.y, 0.0);
+    }
+
+    #[test]
+    fn arc_matches_fine_euler_integration_of_eq9() {
+        for &(l, r) in &[(45, 0), (0, -45), (45, 45), (-45, 0), (30, 70), (-100, 20)] {
+            let mut o = Odometry::new(
+                G,
+                Pose {
+                    x: 1.0,
+                    y: -2.0,
+                    theta: 0.7,
+                },
+                (0, 0),
+            );
+            o.update((l, r));
+            let got = o.pose();
+            // Euler over 100k substeps of Eq. 9.
+            let n = 100_000;
+            let k = G.cm_per_tick();
+            let (wl, wr) = (k * f64::from(l) / n as f64, k * f64::from(r) / n as f64);
+            let (mut x, mut y, mut th) = (1.0f64, -2.0f64, 0.7f64);
+            for _ in 0..n {
+                let mid = th + 0.5 * (wr - wl) / G.axle_track;
+                x += -mid.sin() * 0.5 * (wl + wr);
+                y += mid.cos() * 0.5 * (wl + wr);
+                th += (wr - wl) / G.axle_track;
+            }
+            assert!(
+                (got.x - x).abs() < 1e-6 && (got.y - y).abs() < 1e-6,
+                "{l},{r}"
+            );
+            let dth = (got.theta - th).rem_euclid(std::f64::consts::TAU);
+            assert!(dth < 1e-9 || dth > std::f64::consts::TAU - 1e-9);
+        }
+    }
+
+    #[test]
+    fn cache_survives_many_distinct_deltas() {
+        let mut o = Odometry::new(G, Pose::default(), (0, 0));
+        let mut ref_o = Odometry::new(G, Pose::default(), (0, 0));
+        let (mut l, mut r) = (0, 0);
+        for k in 0..50 {
+            l += k % 7;
+            r += (k * 3) % 5;
+            o.update((l, r));
+            // Reference without cache reuse: a fresh cache each time.
+            ref_o.used = 0;
+            ref_o.update((l, r));
+        }
+        close(o.pose().x, ref_o.pose().x);
+        close(o.pose().y, ref_o.pose().y);
+    }
+}
