@@ -1,0 +1,390 @@
+//! The sans-IO host link and device dispatcher talking to each other in-process, with the
+//! "wire" under the test's control: drop, duplicate, corrupt and reorder frames at will, and
+//! move the clock by hand. The robot here is a minimal motor model (ticks advance linearly at
+//! the commanded speed); the real emulator is exercised over a pty by the end-to-end tests.
+
+use lad_protocol::device::Dispatcher;
+use lad_protocol::frame::{encode_payload, FrameBuf};
+use lad_protocol::host::{HostLink, LinkConfig, LinkEvent};
+use lad_protocol::robot::{Activity, Robot, Sample};
+use lad_protocol::*;
+
+/// Ticks move linearly from `from` to `to` between `t0` and `t1`.
+#[derive(Default)]
+struct Motors {
+    from: (i32, i32),
+    to: (i32, i32),
+    t0: u64,
+    t1: u64,
+    moves_started: u32,
+    stops: u32,
+    speeds: Option<(i16, i16)>,
+}
+
+impl Robot for Motors {
+    fn info(&mut self) -> DeviceInfo {
+        DeviceInfo {
+            version: PROTOCOL_VERSION,
+            kind: DeviceKind::Custom,
+            name: Name::try_from("test").unwrap(),
+            firmware: Name::try_from("1").unwrap(),
+            ticks_per_rev: 360,
+            wheel_radius_um: None,
+            axle_track_um: None,
+            max_speed: 1000,
+            capabilities: Capabilities(Capabilities::MOVE),
+            battery_mv: None,
+        }
+    }
+    fn start_move(&mut self, left: i32, right: i32, speed: u16, now_us: u64) {
+        let s = self.sample(now_us);
+        self.moves_started += 1;
+        self.from = (s.left, s.right);
+        self.to = (s.left + left, s.right + right);
+        self.t0 = now_us;
+        let ticks = left.unsigned_abs().max(right.unsigned_abs()) as u64;
+        self.t1 = now_us + ticks * 1_000_000 / u64::from(speed);
+    }
+    fn set_speed(&mut self, left: i16, right: i16, _now_us: u64) {
+        self.speeds = Some((left, right));
+    }
+    fn stop(&mut self, now_us: u64) {
+        let s = self.sample(now_us);
+        self.stops += 1;
+        self.from = (s.left, s.right);
+        self.to = self.from;
+        self.t1 = now_us.min(self.t1);
+        self.speeds = None;
+    }
+    fn sample(&mut self, now_us: u64) -> Sample {
+        let (l, r) = if now_us >= self.t1 || self.t1 == self.t0 {
+            self.to
+        } else {
+            let f = (now_us - self.t0) as f64 / (self.t1 - self.t0) as f64;
+            let lerp = |a: i32, b: i32| a + ((b - a) as f64 * f) as i32;
+            (lerp(self.from.0, self.to.0), lerp(self.from.1, self.to.1))
+        };
+        let moving = now_us < self.t1 || self.speeds.is_some();
+        Sample { left: l, right: r, time_us: now_us, activity: if moving { Activity::Moving } else { Activity::Idle } }
+    }
+    fn max_speed(&self) -> u16 {
+        1000
+    }
+    fn next_event_us(&self) -> Option<u64> {
+        Some(self.t1)
+    }
+}
+
+/// Host link + dispatcher + robot, and the frames in flight each way.
+struct Bench {
+    host: HostLink,
+    dev: Dispatcher,
+    robot: Motors,
+    now: u64,
+    to_host: Vec<Vec<u8>>,
+}
+
+impl Bench {
+    fn new() -> Self {
+        Bench { host: HostLink::new(LinkConfig::default(), 1), dev: Dispatcher::new(), robot: Motors::default(), now: 0, to_host: vec![] }
+    }
+
+    /// Frames the host wants to send now.
+    fn host_tx(&mut self) -> Vec<Vec<u8>> {
+        let mut v = vec![];
+        while let Some(f) = self.host.poll_transmit(self.now) {
+            v.push(f.to_vec());
+        }
+        v
+    }
+
+    fn to_device(&mut self, frame: &[u8]) {
+        let out = &mut self.to_host;
+        self.dev.handle_input(frame, self.now, &mut self.robot, &mut |f: &[u8]| out.push(f.to_vec()));
+    }
+
+    fn advance(&mut self, us: u64) {
+        self.now += us;
+        let out = &mut self.to_host;
+        self.dev.poll(self.now, &mut self.robot, &mut |f: &[u8]| out.push(f.to_vec()));
+        self.host.handle_timeout(self.now);
+    }
+
+    fn deliver_to_host(&mut self) {
+        for f in std::mem::take(&mut self.to_host) {
+            self.host.handle_input(&f);
+        }
+    }
+
+    /// Send a command over a perfect wire and return its response.
+    fn call(&mut self, cmd: Command) -> Response {
+        let seq = self.host.send(cmd.clone()).unwrap();
+        for _ in 0..1000 {
+            for f in self.host_tx() {
+                self.to_device(&f);
+            }
+            self.deliver_to_host();
+            while let Some(ev) = self.host.poll_event() {
+                if let LinkEvent::Reply { seq: s, response } = ev {
+                    if s == seq {
+                        return response;
+                    }
+                }
+            }
+            self.advance(1_000);
+        }
+        panic!("no reply to {cmd:?}");
+    }
+
+    fn open(&mut self) {
+        assert!(matches!(self.call(Command::Hello { version: PROTOCOL_VERSION }), Response::Hello(_)));
+        assert!(matches!(self.call(Command::ArmWatchdog { period_ms: 500 }), Response::Report(_)));
+    }
+}
+
+fn report(r: Response) -> Report {
+    match r {
+        Response::Report(r) => r,
+        other => panic!("expected a report, got {other:?}"),
+    }
+}
+
+#[test]
+fn requests_need_session_and_armed_watchdog() {
+    let mut b = Bench::new();
+    assert_eq!(b.call(Command::GetReport), Response::Error(ErrorCode::NoSession));
+    assert_eq!(b.call(Command::Ping), Response::Pong, "ping works without a session");
+    assert!(matches!(b.call(Command::Stop), Response::Report(_)), "stop works without a session");
+    assert!(matches!(b.call(Command::Hello { version: 1 }), Response::Hello(_)));
+    assert_eq!(b.call(Command::Move { left: 45, right: 45, speed: 360 }), Response::Error(ErrorCode::NotArmed));
+    assert_eq!(b.call(Command::ArmWatchdog { period_ms: 0 }), Response::Error(ErrorCode::BadArgument));
+    assert!(matches!(b.call(Command::ArmWatchdog { period_ms: 500 }), Response::Report(_)));
+    assert_eq!(b.call(Command::Move { left: 45, right: 45, speed: 0 }), Response::Error(ErrorCode::BadArgument));
+    assert_eq!(b.call(Command::Move { left: 45, right: 45, speed: 1001 }), Response::Error(ErrorCode::BadArgument));
+    assert_eq!(b.call(Command::SetSpeed { left: -1001, right: 0 }), Response::Error(ErrorCode::BadArgument));
+    assert_eq!(b.robot.moves_started, 0);
+}
+
+#[test]
+fn version_mismatch_is_a_typed_error_and_leaves_no_session() {
+    let mut b = Bench::new();
+    assert_eq!(b.call(Command::Hello { version: 2 }), Response::Error(ErrorCode::VersionMismatch { supported: 1 }));
+    assert_eq!(b.call(Command::GetReport), Response::Error(ErrorCode::NoSession));
+}
+
+#[test]
+fn move_reply_is_deferred_until_the_motion_ends() {
+    let mut b = Bench::new();
+    b.open();
+    let seq = b.host.send(Command::Move { left: 45, right: -45, speed: 360 }).unwrap();
+    for f in b.host_tx() {
+        b.to_device(&f);
+    }
+    assert!(b.to_host.is_empty(), "no reply while moving");
+    b.advance(100_000);
+    assert!(b.to_host.is_empty(), "still moving at 100 ms of 125 ms");
+    b.advance(25_000);
+    b.deliver_to_host();
+    match b.host.poll_event() {
+        Some(LinkEvent::Reply { seq: s, response: Response::Report(r) }) => {
+            assert_eq!(s, seq);
+            assert_eq!((r.left, r.right, r.state, r.done_seq), (45, -45, MotionState::Idle, seq));
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(b.host.stats().retransmitted, 0, "the Move timeout includes its duration");
+}
+
+#[test]
+fn retransmitted_move_is_executed_once() {
+    let mut b = Bench::new();
+    b.open();
+    let seq = b.host.send(Command::Move { left: 90, right: 90, speed: 900 }).unwrap();
+    let frames = b.host_tx();
+    for f in &frames {
+        b.to_device(f);
+    }
+    b.advance(100_000); // motion ends; its reply is "lost":
+    b.to_host.clear();
+    // The host times out and retransmits the same frame.
+    b.advance(200_000);
+    let again = b.host_tx();
+    assert_eq!(again, frames, "a retransmission is byte-identical");
+    b.to_device(&again[0]);
+    // And a duplicate of the duplicate, as a bad link might produce.
+    b.to_device(&again[0]);
+    assert_eq!(b.robot.moves_started, 1, "executed exactly once");
+    assert_eq!(b.to_host.len(), 2, "each copy is answered from the cache");
+    b.deliver_to_host();
+    assert!(matches!(b.host.poll_event(), Some(LinkEvent::Reply { seq: s, .. }) if s == seq));
+    assert_eq!(b.host.stats().unmatched, 1, "the second cached reply matches nothing");
+    assert_eq!(b.host.stats().retransmitted, 1);
+    assert_eq!(b.dev.stats().duplicates, 2);
+    let r = report(b.call(Command::GetReport));
+    assert_eq!((r.left, r.right), (90, 90), "moved once, not twice");
+}
+
+#[test]
+fn duplicate_of_a_running_move_is_ignored_not_restarted() {
+    let mut b = Bench::new();
+    b.open();
+    b.host.send(Command::Move { left: 360, right: 360, speed: 360 }).unwrap();
+    let f = b.host_tx();
+    b.to_device(&f[0]);
+    b.advance(500_000);
+    b.to_device(&f[0]);
+    assert_eq!(b.robot.moves_started, 1);
+    assert!(b.to_host.is_empty());
+}
+
+#[test]
+fn reordered_requests_within_the_window_are_both_executed() {
+    let mut b = Bench::new();
+    b.open();
+    let a = b.host.send(Command::Ping).unwrap();
+    let c = b.host.send(Command::GetReport).unwrap();
+    let f = b.host_tx();
+    // Deliver the second first (the first was damaged and is retransmitted later).
+    b.to_device(&f[1]);
+    b.to_device(&f[0]);
+    b.deliver_to_host();
+    let mut seqs = vec![];
+    while let Some(LinkEvent::Reply { seq, .. }) = b.host.poll_event() {
+        seqs.push(seq);
+    }
+    seqs.sort();
+    assert_eq!(seqs, vec![a, c]);
+}
+
+#[test]
+fn stale_sequence_numbers_are_dropped() {
+    let mut b = Bench::new();
+    b.open();
+    let old = FrameBuf::new(&Request { seq: 3, command: Command::Move { left: 45, right: 45, speed: 360 } }).unwrap();
+    // Move the window 100 ahead.
+    for seq in 10..110u8 {
+        b.to_device(FrameBuf::new(&Request { seq, command: Command::Ping }).unwrap().as_bytes());
+    }
+    b.to_host.clear();
+    b.to_device(old.as_bytes());
+    assert!(b.to_host.is_empty());
+    assert_eq!(b.robot.moves_started, 0);
+    assert_eq!(b.dev.stats().stale, 1);
+}
+
+#[test]
+fn corrupted_command_is_never_executed() {
+    let mut b = Bench::new();
+    b.open();
+    b.host.send(Command::Move { left: 45, right: 45, speed: 360 }).unwrap();
+    let mut f = b.host_tx().remove(0);
+    f[4] ^= 0x10; // a bit error in a tick count
+    b.to_device(&f);
+    assert_eq!(b.robot.moves_started, 0);
+    assert_eq!(b.dev.stats().corrupt, 1);
+    assert!(b.to_host.is_empty(), "a corrupt frame gets no reply");
+}
+
+#[test]
+fn unknown_message_gets_a_typed_error_echoing_seq() {
+    let mut b = Bench::new();
+    b.open();
+    let mut buf = [0u8; MAX_FRAME];
+    let n = encode_payload(&[0x2A, 0x63], &mut buf).unwrap(); // seq 42, tag 99
+    b.to_device(&buf[..n]);
+    let f = b.to_host.pop().expect("a reply");
+    let mut acc = lad_protocol::Accumulator::new();
+    match acc.feed::<Reply>(&f) {
+        lad_protocol::Feed::Frame { msg, .. } => {
+            assert_eq!(msg, Reply { seq: 42, response: Response::Error(ErrorCode::UnknownMessage) })
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn watchdog_trips_stops_and_requires_rearm() {
+    let mut b = Bench::new();
+    b.open(); // armed at 500 ms
+    assert!(matches!(b.call(Command::SetSpeed { left: 200, right: 200 }), Response::Report(_)));
+    let stops = b.robot.stops;
+    b.advance(400_000);
+    assert_eq!(b.robot.stops, stops, "not yet");
+    b.advance(101_000);
+    assert_eq!(b.robot.stops, stops + 1, "tripped after 500 ms of silence");
+    assert_eq!(b.dev.stats().watchdog_trips, 1);
+    let r = report(b.call(Command::GetReport));
+    assert_eq!(r.state, MotionState::WatchdogTripped);
+    assert_eq!(b.call(Command::SetSpeed { left: 1, right: 1 }), Response::Error(ErrorCode::NotArmed));
+    assert_eq!(b.call(Command::Move { left: 1, right: 1, speed: 10 }), Response::Error(ErrorCode::NotArmed));
+    let r = report(b.call(Command::ArmWatchdog { period_ms: 500 }));
+    assert_eq!(r.state, MotionState::Idle, "re-arming clears the trip");
+    assert!(matches!(b.call(Command::Move { left: 1, right: 1, speed: 10 }), Response::Report(_)));
+}
+
+#[test]
+fn watchdog_trip_answers_the_pending_move() {
+    let mut b = Bench::new();
+    b.open();
+    let seq = b.host.send(Command::Move { left: 3600, right: 3600, speed: 360 }).unwrap();
+    for f in b.host_tx() {
+        b.to_device(&f);
+    }
+    b.advance(501_000);
+    assert_eq!(b.robot.stops, 2, "Hello stopped once, the watchdog once");
+    b.deliver_to_host();
+    match b.host.poll_event() {
+        Some(LinkEvent::Reply { seq: s, response: Response::Report(r) }) => {
+            assert_eq!(s, seq);
+            assert_eq!(r.state, MotionState::WatchdogTripped);
+            assert!(r.left > 0 && r.left < 3600, "cut short: {}", r.left);
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn stop_ends_a_running_move_and_both_are_answered() {
+    let mut b = Bench::new();
+    b.open();
+    let mv = b.host.send(Command::Move { left: 3600, right: 3600, speed: 360 }).unwrap();
+    for f in b.host_tx() {
+        b.to_device(&f);
+    }
+    b.advance(100_000);
+    let r = report(b.call(Command::Stop));
+    assert_eq!(r.state, MotionState::Idle);
+    assert_eq!(r.done_seq, mv);
+    assert!(r.left > 0 && r.left < 3600);
+    // The Move's own reply arrived too (before the Stop's).
+    assert_eq!(b.host.stats().replies, 4, "Hello, Arm, Move, Stop");
+}
+
+#[test]
+fn silent_device_times_out_after_bounded_retries() {
+    let mut b = Bench::new();
+    let seq = b.host.send(Command::Ping).unwrap();
+    let mut sent = 0;
+    for _ in 0..100 {
+        sent += b.host_tx().len();
+        b.advance(50_000);
+        if let Some(ev) = b.host.poll_event() {
+            assert_eq!(ev, LinkEvent::TimedOut { seq });
+            assert_eq!(sent, 1 + usize::from(LinkConfig::default().max_retries));
+            assert_eq!(b.host.stats().timeouts, 1);
+            return;
+        }
+    }
+    panic!("never timed out");
+}
+
+#[test]
+fn hello_resets_counters_and_forgets_old_sequence_numbers() {
+    let mut b = Bench::new();
+    b.open();
+    report(b.call(Command::Move { left: 45, right: 45, speed: 900 }));
+    assert!(matches!(b.call(Command::Hello { version: 1 }), Response::Hello(_)));
+    let r = report(b.call(Command::GetReport));
+    assert_eq!((r.left, r.right, r.done_seq), (0, 0, 0), "a new session counts from zero");
+    assert_eq!(b.call(Command::Move { left: 45, right: 45, speed: 900 }), Response::Error(ErrorCode::NotArmed));
+}
