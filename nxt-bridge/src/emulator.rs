@@ -1,0 +1,1 @@
+//! An emulated NXT brick (work in progress).

@@ -1,0 +1,475 @@
+//! The direct and system commands the bridge uses, one type each.
+//!
+//! Byte layouts follow LEGO's *Bluetooth Developer Kit* (appendix 1 and 2); offsets in the docs
+//! below count from the type byte, as LEGO's tables do.
+
+use core::fmt::Write as _;
+
+use super::wire::Reader;
+use super::{LcpCommand, LcpError, OutputMode, OutputPort, RegulationMode, RunState};
+
+fn port_from(byte: u8) -> Result<OutputPort, LcpError> {
+    OutputPort::from_byte(byte).ok_or(LcpError::InvalidField {
+        field: "output port",
+        value: byte,
+    })
+}
+
+/// SETOUTPUTSTATE (direct 0x04): set power, mode, regulation, run state and tacho limit of one
+/// or all outputs.
+///
+/// Request `<type> 04 port power mode regulation turn-ratio run-state limit:u32`; reply
+/// `02 04 st`. The brick clamps `power` to −100..=100 itself; this type sends what it is given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct SetOutputState {
+    /// Output port, or all.
+    pub port: OutputPort,
+    /// Power set point −100..=100 (SBYTE); the sign is the direction.
+    pub power: i8,
+    /// Mode bits.
+    pub mode: OutputMode,
+    /// Regulation mode (effective only with [`OutputMode::REGULATED`]).
+    pub regulation: RegulationMode,
+    /// Turn ratio −100..=100 (SBYTE), used by sync regulation.
+    pub turn_ratio: i8,
+    /// Run state.
+    pub run_state: RunState,
+    /// Degrees to turn before stopping; 0 runs forever.
+    pub tacho_limit: u32,
+}
+
+impl LcpCommand for SetOutputState {
+    const OPCODE: u8 = 0x04;
+    const SYSTEM: bool = false;
+    const BODY_LEN: usize = 10;
+    const REPLY_LEN: usize = 0;
+    type Reply = ();
+
+    fn encode_body(&self, out: &mut Vec<u8>) {
+        out.push(self.port.to_byte());
+        out.extend_from_slice(&self.power.to_le_bytes());
+        out.push(self.mode.bits());
+        out.push(self.regulation.to_byte());
+        out.extend_from_slice(&self.turn_ratio.to_le_bytes());
+        out.push(self.run_state.to_byte());
+        out.extend_from_slice(&self.tacho_limit.to_le_bytes());
+    }
+
+    fn decode_body(body: &[u8]) -> Result<Self, LcpError> {
+        let mut r = Reader::new(body, Self::OPCODE, Self::BODY_LEN);
+        let command = Self {
+            port: port_from(r.u8()?)?,
+            power: r.i8()?,
+            mode: OutputMode::from_bits_retain(r.u8()?),
+            regulation: RegulationMode::from_byte(r.u8()?),
+            turn_ratio: r.i8()?,
+            run_state: RunState::from_byte(r.u8()?),
+            tacho_limit: r.u32()?,
+        };
+        r.finish()?;
+        Ok(command)
+    }
+
+    fn encode_reply(_reply: &(), _out: &mut Vec<u8>) {}
+
+    fn decode_reply(payload: &[u8]) -> Result<(), LcpError> {
+        Reader::new(payload, Self::OPCODE, Self::REPLY_LEN).finish()
+    }
+}
+
+/// GETOUTPUTSTATE (direct 0x06): read the settings and counters of one output.
+///
+/// Request `<type> 06 port`; reply (25 bytes) `02 06 st` + [`OutputState`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct GetOutputState {
+    /// Output port; [`OutputPort::All`] is answered with status 0xC0.
+    pub port: OutputPort,
+}
+
+/// The reply payload of [`GetOutputState`]: the last settings plus the three counters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct OutputState {
+    /// Port the state belongs to.
+    pub port: OutputPort,
+    /// Power set point (SBYTE).
+    pub power: i8,
+    /// Mode bits.
+    pub mode: OutputMode,
+    /// Regulation mode.
+    pub regulation: RegulationMode,
+    /// Turn ratio (SBYTE).
+    pub turn_ratio: i8,
+    /// Run state; becomes idle when a tacho-limited move completes.
+    pub run_state: RunState,
+    /// Tacho limit of the current move; 0 = none.
+    pub tacho_limit: u32,
+    /// Degrees since the last reset of the motor counter (reset by a new tacho-limited move).
+    pub tacho_count: i32,
+    /// Degrees relative to the last programmed movement (reset by RESETMOTORPOSITION relative).
+    pub block_tacho_count: i32,
+    /// Degrees since the last reset of the rotation counter (reset by RESETMOTORPOSITION
+    /// absolute); the bridge's encoder reading.
+    pub rotation_count: i32,
+}
+
+impl LcpCommand for GetOutputState {
+    const OPCODE: u8 = 0x06;
+    const SYSTEM: bool = false;
+    const BODY_LEN: usize = 1;
+    const REPLY_LEN: usize = 22;
+    type Reply = OutputState;
+
+    fn encode_body(&self, out: &mut Vec<u8>) {
+        out.push(self.port.to_byte());
+    }
+
+    fn decode_body(body: &[u8]) -> Result<Self, LcpError> {
+        let mut r = Reader::new(body, Self::OPCODE, Self::BODY_LEN);
+        let command = Self {
+            port: port_from(r.u8()?)?,
+        };
+        r.finish()?;
+        Ok(command)
+    }
+
+    fn encode_reply(reply: &OutputState, out: &mut Vec<u8>) {
+        out.push(reply.port.to_byte());
+        out.extend_from_slice(&reply.power.to_le_bytes());
+        out.push(reply.mode.bits());
+        out.push(reply.regulation.to_byte());
+        out.extend_from_slice(&reply.turn_ratio.to_le_bytes());
+        out.push(reply.run_state.to_byte());
+        out.extend_from_slice(&reply.tacho_limit.to_le_bytes());
+        out.extend_from_slice(&reply.tacho_count.to_le_bytes());
+        out.extend_from_slice(&reply.block_tacho_count.to_le_bytes());
+        out.extend_from_slice(&reply.rotation_count.to_le_bytes());
+    }
+
+    fn decode_reply(payload: &[u8]) -> Result<OutputState, LcpError> {
+        let mut r = Reader::new(payload, Self::OPCODE, Self::REPLY_LEN);
+        let state = OutputState {
+            port: port_from(r.u8()?)?,
+            power: r.i8()?,
+            mode: OutputMode::from_bits_retain(r.u8()?),
+            regulation: RegulationMode::from_byte(r.u8()?),
+            turn_ratio: r.i8()?,
+            run_state: RunState::from_byte(r.u8()?),
+            tacho_limit: r.u32()?,
+            tacho_count: r.i32()?,
+            block_tacho_count: r.i32()?,
+            rotation_count: r.i32()?,
+        };
+        r.finish()?;
+        Ok(state)
+    }
+}
+
+/// RESETMOTORPOSITION (direct 0x0A): zero one of the counters of one output.
+///
+/// Request `<type> 0A port relative:BOOL`; reply `02 0A st`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct ResetMotorPosition {
+    /// Output port; [`OutputPort::All`] is answered with status 0xC0.
+    pub port: OutputPort,
+    /// `true` resets BlockTachoCount (position relative to the last movement), `false` resets
+    /// RotationCount.
+    pub relative: bool,
+}
+
+impl LcpCommand for ResetMotorPosition {
+    const OPCODE: u8 = 0x0A;
+    const SYSTEM: bool = false;
+    const BODY_LEN: usize = 2;
+    const REPLY_LEN: usize = 0;
+    type Reply = ();
+
+    fn encode_body(&self, out: &mut Vec<u8>) {
+        out.push(self.port.to_byte());
+        out.push(u8::from(self.relative));
+    }
+
+    fn decode_body(body: &[u8]) -> Result<Self, LcpError> {
+        let mut r = Reader::new(body, Self::OPCODE, Self::BODY_LEN);
+        let command = Self {
+            port: port_from(r.u8()?)?,
+            // The firmware tests the byte for non-zero, so any non-zero value means true.
+            relative: r.u8()? != 0,
+        };
+        r.finish()?;
+        Ok(command)
+    }
+
+    fn encode_reply(_reply: &(), _out: &mut Vec<u8>) {}
+
+    fn decode_reply(payload: &[u8]) -> Result<(), LcpError> {
+        Reader::new(payload, Self::OPCODE, Self::REPLY_LEN).finish()
+    }
+}
+
+/// KEEPALIVE (direct 0x0D): reset the brick's sleep timer.
+///
+/// Request `<type> 0D`; reply `02 0D st` + sleep limit ULONG (ms).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct KeepAlive;
+
+/// The reply payload of [`KeepAlive`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct SleepLimit {
+    /// Idle time after which the brick switches itself off, in milliseconds (0 = never).
+    pub millis: u32,
+}
+
+impl LcpCommand for KeepAlive {
+    const OPCODE: u8 = 0x0D;
+    const SYSTEM: bool = false;
+    const BODY_LEN: usize = 0;
+    const REPLY_LEN: usize = 4;
+    type Reply = SleepLimit;
+
+    fn encode_body(&self, _out: &mut Vec<u8>) {}
+
+    fn decode_body(body: &[u8]) -> Result<Self, LcpError> {
+        Reader::new(body, Self::OPCODE, Self::BODY_LEN).finish()?;
+        Ok(Self)
+    }
+
+    fn encode_reply(reply: &SleepLimit, out: &mut Vec<u8>) {
+        out.extend_from_slice(&reply.millis.to_le_bytes());
+    }
+
+    fn decode_reply(payload: &[u8]) -> Result<SleepLimit, LcpError> {
+        let mut r = Reader::new(payload, Self::OPCODE, Self::REPLY_LEN);
+        let reply = SleepLimit { millis: r.u32()? };
+        r.finish()?;
+        Ok(reply)
+    }
+}
+
+/// GETBATTERYLEVEL (direct 0x0B): read the battery voltage.
+///
+/// Request `<type> 0B`; reply `02 0B st` + millivolts UWORD.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct GetBatteryLevel;
+
+/// The reply payload of [`GetBatteryLevel`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct BatteryLevel {
+    /// Battery voltage in millivolts.
+    pub millivolts: u16,
+}
+
+impl LcpCommand for GetBatteryLevel {
+    const OPCODE: u8 = 0x0B;
+    const SYSTEM: bool = false;
+    const BODY_LEN: usize = 0;
+    const REPLY_LEN: usize = 2;
+    type Reply = BatteryLevel;
+
+    fn encode_body(&self, _out: &mut Vec<u8>) {}
+
+    fn decode_body(body: &[u8]) -> Result<Self, LcpError> {
+        Reader::new(body, Self::OPCODE, Self::BODY_LEN).finish()?;
+        Ok(Self)
+    }
+
+    fn encode_reply(reply: &BatteryLevel, out: &mut Vec<u8>) {
+        out.extend_from_slice(&reply.millivolts.to_le_bytes());
+    }
+
+    fn decode_reply(payload: &[u8]) -> Result<BatteryLevel, LcpError> {
+        let mut r = Reader::new(payload, Self::OPCODE, Self::REPLY_LEN);
+        let reply = BatteryLevel {
+            millivolts: r.u16()?,
+        };
+        r.finish()?;
+        Ok(reply)
+    }
+}
+
+/// PLAYTONE (direct 0x03): beep.
+///
+/// Request `<type> 03 frequency:UWORD duration:UWORD`; reply `02 03 st`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct PlayTone {
+    /// Frequency in hertz (the brick's speaker covers roughly 200–14000 Hz).
+    pub frequency_hz: u16,
+    /// Duration in milliseconds.
+    pub duration_ms: u16,
+}
+
+impl LcpCommand for PlayTone {
+    const OPCODE: u8 = 0x03;
+    const SYSTEM: bool = false;
+    const BODY_LEN: usize = 4;
+    const REPLY_LEN: usize = 0;
+    type Reply = ();
+
+    fn encode_body(&self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.frequency_hz.to_le_bytes());
+        out.extend_from_slice(&self.duration_ms.to_le_bytes());
+    }
+
+    fn decode_body(body: &[u8]) -> Result<Self, LcpError> {
+        let mut r = Reader::new(body, Self::OPCODE, Self::BODY_LEN);
+        let command = Self {
+            frequency_hz: r.u16()?,
+            duration_ms: r.u16()?,
+        };
+        r.finish()?;
+        Ok(command)
+    }
+
+    fn encode_reply(_reply: &(), _out: &mut Vec<u8>) {}
+
+    fn decode_reply(payload: &[u8]) -> Result<(), LcpError> {
+        Reader::new(payload, Self::OPCODE, Self::REPLY_LEN).finish()
+    }
+}
+
+/// GETFIRMWAREVERSION (system 0x88).
+///
+/// Request `<type> 88`; reply `02 88 st` + protocol minor, protocol major, firmware minor,
+/// firmware major (one byte each, minor first).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct GetFirmwareVersion;
+
+/// The reply payload of [`GetFirmwareVersion`]. LEGO firmware 1.29 reports protocol 1.124.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct FirmwareVersion {
+    /// LCP protocol version, major part.
+    pub protocol_major: u8,
+    /// LCP protocol version, minor part.
+    pub protocol_minor: u8,
+    /// Firmware version, major part.
+    pub firmware_major: u8,
+    /// Firmware version, minor part.
+    pub firmware_minor: u8,
+}
+
+impl LcpCommand for GetFirmwareVersion {
+    const OPCODE: u8 = 0x88;
+    const SYSTEM: bool = true;
+    const BODY_LEN: usize = 0;
+    const REPLY_LEN: usize = 4;
+    type Reply = FirmwareVersion;
+
+    fn encode_body(&self, _out: &mut Vec<u8>) {}
+
+    fn decode_body(body: &[u8]) -> Result<Self, LcpError> {
+        Reader::new(body, Self::OPCODE, Self::BODY_LEN).finish()?;
+        Ok(Self)
+    }
+
+    fn encode_reply(reply: &FirmwareVersion, out: &mut Vec<u8>) {
+        out.extend_from_slice(&[
+            reply.protocol_minor,
+            reply.protocol_major,
+            reply.firmware_minor,
+            reply.firmware_major,
+        ]);
+    }
+
+    fn decode_reply(payload: &[u8]) -> Result<FirmwareVersion, LcpError> {
+        let mut r = Reader::new(payload, Self::OPCODE, Self::REPLY_LEN);
+        let [protocol_minor, protocol_major, firmware_minor, firmware_major] = r.array::<4>()?;
+        r.finish()?;
+        Ok(FirmwareVersion {
+            protocol_major,
+            protocol_minor,
+            firmware_major,
+            firmware_minor,
+        })
+    }
+}
+
+/// GETDEVICEINFO (system 0x9B).
+///
+/// Request `<type> 9B`; reply (33 bytes) `02 9B st` + name (15 bytes, NUL-padded), Bluetooth
+/// address (7 bytes), link quality ULONG, free user flash ULONG.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct GetDeviceInfo;
+
+/// Length of the name field of [`DeviceInfo`].
+pub const DEVICE_NAME_LEN: usize = 15;
+
+/// The reply payload of [`GetDeviceInfo`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct DeviceInfo {
+    /// The brick's name, NUL-padded; see [`DeviceInfo::name`].
+    pub name: [u8; DEVICE_NAME_LEN],
+    /// Bluetooth address: six address bytes (most significant first) and a trailing byte the
+    /// firmware sends as 0.
+    pub bt_address: [u8; 7],
+    /// Bluetooth link quality; LEGO firmware always reports 0.
+    pub link_quality: u32,
+    /// Free user flash in bytes.
+    pub free_flash: u32,
+}
+
+impl DeviceInfo {
+    /// The name up to the first NUL, with invalid UTF-8 replaced (names are ASCII on a real
+    /// brick, but the bytes come from the wire).
+    pub fn name(&self) -> String {
+        // `split` yields at least one (possibly empty) piece: the bytes before the first NUL.
+        let before_nul = self.name.split(|&b| b == 0).next();
+        before_nul.map_or_else(String::new, |bytes| {
+            String::from_utf8_lossy(bytes).into_owned()
+        })
+    }
+
+    /// Builds the NUL-padded name field from a string, cutting it at 15 bytes.
+    pub fn name_field(name: &str) -> [u8; DEVICE_NAME_LEN] {
+        let mut field = [0u8; DEVICE_NAME_LEN];
+        for (slot, byte) in field.iter_mut().zip(name.bytes()) {
+            *slot = byte;
+        }
+        field
+    }
+
+    /// The Bluetooth address as `00:16:53:0A:0B:0C` (the six address bytes).
+    pub fn bt_address_string(&self) -> String {
+        let mut s = String::with_capacity(17);
+        for (i, byte) in self.bt_address.iter().take(6).enumerate() {
+            if i > 0 {
+                s.push(':');
+            }
+            // Writing to a String cannot fail.
+            let _ = write!(s, "{byte:02X}");
+        }
+        s
+    }
+}
+
+impl LcpCommand for GetDeviceInfo {
+    const OPCODE: u8 = 0x9B;
+    const SYSTEM: bool = true;
+    const BODY_LEN: usize = 0;
+    const REPLY_LEN: usize = 30;
+    type Reply = DeviceInfo;
+
+    fn encode_body(&self, _out: &mut Vec<u8>) {}
+
+    fn decode_body(body: &[u8]) -> Result<Self, LcpError> {
+        Reader::new(body, Self::OPCODE, Self::BODY_LEN).finish()?;
+        Ok(Self)
+    }
+
+    fn encode_reply(reply: &DeviceInfo, out: &mut Vec<u8>) {
+        out.extend_from_slice(&reply.name);
+        out.extend_from_slice(&reply.bt_address);
+        out.extend_from_slice(&reply.link_quality.to_le_bytes());
+        out.extend_from_slice(&reply.free_flash.to_le_bytes());
+    }
+
+    fn decode_reply(payload: &[u8]) -> Result<DeviceInfo, LcpError> {
+        let mut r = Reader::new(payload, Self::OPCODE, Self::REPLY_LEN);
+        let info = DeviceInfo {
+            name: r.array::<DEVICE_NAME_LEN>()?,
+            bt_address: r.array::<7>()?,
+            link_quality: r.u32()?,
+            free_flash: r.u32()?,
+        };
+        r.finish()?;
+        Ok(info)
+    }
+}
