@@ -1,1 +1,407 @@
-//! world
+//! The world file: geometry, obstacles, field bounds, noise and start pose, in TOML.
+//!
+//! Every section and key is optional; missing ones take the canonical values (brief §3).
+//! Unknown keys are errors, so a typo never silently falls back to a default.
+//!
+//! ```toml
+//! noise = "none"            # "none" | "realistic" | { slip = 0.03, diameter_mismatch = 0.004 }
+//!
+//! [geometry]
+//! wheel_radius_cm = 2.8
+//! axle_track_cm = 11.2
+//! ticks_per_rev = 360
+//! body_radius_cm = 7.0
+//! max_speed = 1000          # ticks per second
+//!
+//! [start]
+//! x = 0.0                   # cm
+//! y = 0.0
+//! theta = 0.0               # radians; 0 faces +y, counter-clockwise
+//!
+//! [bounds]                  # the field the robot's centre must stay in
+//! x_min = -80.0
+//! y_min = -80.0
+//! x_max = 80.0
+//! y_max = 80.0
+//!
+//! [[obstacle]]
+//! shape = "disc"
+//! x = 20.0
+//! y = 20.0
+//! r = 4.0
+//!
+//! [[obstacle]]
+//! shape = "rect"
+//! x_min = -50.0
+//! y_min = 30.0
+//! x_max = -30.0
+//! y_max = 35.0
+//! ```
+
+use std::path::Path;
+
+use serde::Deserialize;
+
+use crate::physics::{Geometry, Noise, Obstacle, Pose, World};
+
+/// Why a world file was rejected. Every message is one line that starts with the file name and
+/// names the offending key.
+#[derive(Debug, thiserror::Error)]
+pub enum WorldError {
+    /// The file could not be read.
+    #[error("{file}: cannot read the world file: {source}")]
+    Io {
+        /// The file as given.
+        file: String,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML or does not fit the schema (unknown key, wrong type).
+    #[error("{file}: {message}")]
+    Syntax {
+        /// The file as given.
+        file: String,
+        /// What is wrong and where (`line N: ...`).
+        message: String,
+    },
+    /// A value is out of range or the world is inconsistent.
+    #[error("{file}: {key} {problem}")]
+    Invalid {
+        /// The file as given.
+        file: String,
+        /// The dotted key at fault, e.g. `geometry.wheel_radius_cm` or `obstacle[2]`.
+        key: String,
+        /// What is wrong and how to fix it.
+        problem: String,
+    },
+}
+
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct RawWorld {
+    #[serde(default)]
+    geometry: RawGeometry,
+    #[serde(default)]
+    start: RawStart,
+    bounds: Option<RawBounds>,
+    // Kept as a raw value so "none"/"realistic"/a table can each get a precise error.
+    noise: Option<toml::Value>,
+    #[serde(default)]
+    obstacle: Vec<RawObstacle>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RawGeometry {
+    wheel_radius_cm: f64,
+    axle_track_cm: f64,
+    // Wider than the physics' u16 so an out-of-range number gets our message, not a type error.
+    ticks_per_rev: i64,
+    body_radius_cm: f64,
+    max_speed: i64,
+}
+
+impl Default for RawGeometry {
+    fn default() -> Self {
+        let g = Geometry::default();
+        RawGeometry {
+            wheel_radius_cm: g.wheel_radius_cm,
+            axle_track_cm: g.axle_track_cm,
+            ticks_per_rev: i64::from(g.ticks_per_rev),
+            body_radius_cm: g.body_radius_cm,
+            max_speed: i64::from(g.max_speed),
+        }
+    }
+}
+
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+struct RawStart {
+    x: f64,
+    y: f64,
+    theta: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawBounds {
+    x_min: f64,
+    y_min: f64,
+    x_max: f64,
+    y_max: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(tag = "shape", rename_all = "lowercase", deny_unknown_fields)]
+enum RawObstacle {
+    Disc {
+        x: f64,
+        y: f64,
+        r: f64,
+    },
+    Rect {
+        x_min: f64,
+        y_min: f64,
+        x_max: f64,
+        y_max: f64,
+    },
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawNoise {
+    #[serde(default)]
+    slip: f64,
+    #[serde(default)]
+    diameter_mismatch: f64,
+}
+
+/// Read and validate a world file.
+pub fn load(path: &Path) -> Result<World, WorldError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|source| WorldError::Io {
+        file: file.clone(),
+        source,
+    })?;
+    parse(&text, &file)
+}
+
+/// Parse and validate world-file text; `file` names it in error messages.
+pub fn parse(text: &str, file: &str) -> Result<World, WorldError> {
+    let raw: RawWorld = toml::from_str(text).map_err(|e| WorldError::Syntax {
+        file: file.to_owned(),
+        message: one_line(text, &e),
+    })?;
+    let invalid = |key: &str, problem: String| WorldError::Invalid {
+        file: file.to_owned(),
+        key: key.to_owned(),
+        problem,
+    };
+
+    let g = &raw.geometry;
+    positive(g.wheel_radius_cm, "geometry.wheel_radius_cm").map_err(|p| invalid(p.0, p.1))?;
+    positive(g.axle_track_cm, "geometry.axle_track_cm").map_err(|p| invalid(p.0, p.1))?;
+    if !(g.body_radius_cm.is_finite() && g.body_radius_cm >= 0.0) {
+        return Err(invalid(
+            "geometry.body_radius_cm",
+            format!("must be >= 0 (got {})", g.body_radius_cm),
+        ));
+    }
+    let ticks_per_rev = in_u16(g.ticks_per_rev).ok_or_else(|| {
+        invalid(
+            "geometry.ticks_per_rev",
+            format!("must be in 1..=65535 (got {})", g.ticks_per_rev),
+        )
+    })?;
+    let max_speed = in_u16(g.max_speed).ok_or_else(|| {
+        invalid(
+            "geometry.max_speed",
+            format!("must be in 1..=65535 ticks/s (got {})", g.max_speed),
+        )
+    })?;
+    let geometry = Geometry {
+        wheel_radius_cm: g.wheel_radius_cm,
+        axle_track_cm: g.axle_track_cm,
+        ticks_per_rev,
+        body_radius_cm: g.body_radius_cm,
+        max_speed,
+    };
+
+    for (v, key) in [
+        (raw.start.x, "start.x"),
+        (raw.start.y, "start.y"),
+        (raw.start.theta, "start.theta"),
+    ] {
+        finite(v, key).map_err(|p| invalid(p.0, p.1))?;
+    }
+    let start = Pose::new(raw.start.x, raw.start.y, raw.start.theta);
+
+    let bounds = match raw.bounds {
+        None => None,
+        Some(b) => {
+            for (v, key) in [
+                (b.x_min, "bounds.x_min"),
+                (b.y_min, "bounds.y_min"),
+                (b.x_max, "bounds.x_max"),
+                (b.y_max, "bounds.y_max"),
+            ] {
+                finite(v, key).map_err(|p| invalid(p.0, p.1))?;
+            }
+            if b.x_max <= b.x_min {
+                return Err(invalid(
+                    "bounds.x_max",
+                    format!("must be > bounds.x_min (got {} <= {})", b.x_max, b.x_min),
+                ));
+            }
+            if b.y_max <= b.y_min {
+                return Err(invalid(
+                    "bounds.y_max",
+                    format!("must be > bounds.y_min (got {} <= {})", b.y_max, b.y_min),
+                ));
+            }
+            let inside =
+                (b.x_min..=b.x_max).contains(&start.x) && (b.y_min..=b.y_max).contains(&start.y);
+            if !inside {
+                return Err(invalid(
+                    "start",
+                    format!(
+                        "({}, {}) is outside bounds [{}, {}] x [{}, {}]: move the start or widen the bounds",
+                        start.x, start.y, b.x_min, b.x_max, b.y_min, b.y_max
+                    ),
+                ));
+            }
+            Some([b.x_min, b.y_min, b.x_max, b.y_max])
+        }
+    };
+
+    let mut obstacles = Vec::with_capacity(raw.obstacle.len());
+    for (i, o) in raw.obstacle.iter().enumerate() {
+        // 1-based, as a person counts the [[obstacle]] tables in the file.
+        let key = format!("obstacle[{}]", i + 1);
+        let obstacle = match *o {
+            RawObstacle::Disc { x, y, r } => {
+                for (v, k) in [(x, "x"), (y, "y")] {
+                    finite(v, k).map_err(|p| invalid(&format!("{key}.{}", p.0), p.1))?;
+                }
+                positive(r, "r").map_err(|p| invalid(&format!("{key}.{}", p.0), p.1))?;
+                Obstacle::Disc { x, y, r }
+            }
+            RawObstacle::Rect {
+                x_min,
+                y_min,
+                x_max,
+                y_max,
+            } => {
+                for (v, k) in [
+                    (x_min, "x_min"),
+                    (y_min, "y_min"),
+                    (x_max, "x_max"),
+                    (y_max, "y_max"),
+                ] {
+                    finite(v, k).map_err(|p| invalid(&format!("{key}.{}", p.0), p.1))?;
+                }
+                if x_max <= x_min || y_max <= y_min {
+                    return Err(invalid(
+                        &key,
+                        format!(
+                            "is empty: need x_max > x_min and y_max > y_min (got x {x_min}..{x_max}, y {y_min}..{y_max})"
+                        ),
+                    ));
+                }
+                Obstacle::Rect {
+                    x_min,
+                    y_min,
+                    x_max,
+                    y_max,
+                }
+            }
+        };
+        let d = obstacle.signed_distance(start.x, start.y) - geometry.body_radius_cm;
+        if d < 0.0 {
+            return Err(invalid(
+                &key,
+                format!(
+                    "overlaps the robot at the start pose ({}, {}) by {:.3} cm (body radius {} cm): move the obstacle or the start",
+                    start.x, start.y, -d, geometry.body_radius_cm
+                ),
+            ));
+        }
+        obstacles.push(obstacle);
+    }
+
+    let noise = match raw.noise {
+        None => Noise::none(),
+        Some(v) => parse_noise(v).map_err(|(k, p)| invalid(k, p))?,
+    };
+
+    Ok(World {
+        geometry,
+        obstacles,
+        bounds,
+        start,
+        noise,
+    })
+}
+
+/// Parse a noise preset name as used by `--noise`: `none` or `realistic`.
+pub fn noise_preset(name: &str) -> Option<Noise> {
+    match name {
+        "none" => Some(Noise::none()),
+        "realistic" => Some(Noise::realistic()),
+        _ => None,
+    }
+}
+
+fn parse_noise(v: toml::Value) -> Result<Noise, (&'static str, String)> {
+    let noise = match v {
+        toml::Value::String(s) => noise_preset(&s).ok_or_else(|| {
+            ("noise", format!("must be \"none\", \"realistic\" or {{ slip = .., diameter_mismatch = .. }} (got \"{s}\")"))
+        })?,
+        toml::Value::Table(t) => {
+            let n: RawNoise = t
+                .try_into()
+                .map_err(|e| ("noise", e.message().trim().replace('\n', "; ")))?;
+            Noise {
+                slip: n.slip,
+                diameter_mismatch: n.diameter_mismatch,
+            }
+        }
+        other => {
+            return Err((
+                "noise",
+                format!(
+                    "must be \"none\", \"realistic\" or {{ slip = .., diameter_mismatch = .. }} (got a {})",
+                    other.type_str()
+                ),
+            ))
+        }
+    };
+    if !(noise.slip.is_finite() && (0.0..1.0).contains(&noise.slip)) {
+        return Err((
+            "noise.slip",
+            format!("must be in [0, 1) (got {})", noise.slip),
+        ));
+    }
+    if !(noise.diameter_mismatch.is_finite() && noise.diameter_mismatch.abs() < 0.5) {
+        return Err((
+            "noise.diameter_mismatch",
+            format!("must be in (-0.5, 0.5) (got {})", noise.diameter_mismatch),
+        ));
+    }
+    Ok(noise)
+}
+
+fn positive(v: f64, key: &'static str) -> Result<(), (&'static str, String)> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err((key, format!("must be > 0 (got {v})")))
+    }
+}
+
+fn finite(v: f64, key: &'static str) -> Result<(), (&'static str, String)> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err((key, format!("must be a finite number (got {v})")))
+    }
+}
+
+fn in_u16(v: i64) -> Option<u16> {
+    u16::try_from(v).ok().filter(|&v| v > 0)
+}
+
+/// A toml error as one line: `line N: message`. toml's own Display spans several lines with a
+/// source excerpt, which does not fit the one-line error rule.
+fn one_line(text: &str, e: &toml::de::Error) -> String {
+    let msg = e.message().trim().replace('\n', "; ");
+    match e.span() {
+        Some(span) => {
+            let upto = text.get(..span.start).unwrap_or(text);
+            let line = upto.matches('\n').count() + 1;
+            format!("line {line}: {msg}")
+        }
+        None => msg,
+    }
+}
