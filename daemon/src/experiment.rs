@@ -554,7 +554,7 @@ struct File {
 struct GeometryFile {
     wheel_radius: Option<f64>,
     axle_track: Option<f64>,
-    ticks_per_rev: Option<u32>,
+    ticks_per_rev: Option<u16>,
 }
 
 #[derive(Deserialize)]

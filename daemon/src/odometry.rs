@@ -21,7 +21,7 @@ pub struct Geometry {
     /// Axle track b: the distance between the wheels' contact points (cm).
     pub axle_track: f64,
     /// Encoder ticks per wheel revolution.
-    pub ticks_per_rev: u32,
+    pub ticks_per_rev: u16,
 }
 
 impl Geometry {

@@ -1,0 +1,396 @@
+//! Batch simulation: the [`Engine`] driven by the in-process physics (`sim_device::Sim`), over
+//! many episodes and threads.
+//!
+//! Episode `i` of a run seeded with `s` depends only on (s, i) — its goal, obstacles, automaton
+//! stream and physics stream are all derived from them (see [`Experiment::episode`]) — and
+//! results are collected by index, so a run gives identical results on any number of threads.
+
+use crate::engine::{Engine, EngineConfig, Next, Outcome, StepRecord};
+use crate::experiment::{Episode, Experiment};
+use crate::odometry::Pose;
+use serde::Serialize;
+use sim_device::physics::{self, Obstacle, Sim, World};
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+use thiserror::Error;
+
+/// What one episode came to.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EpisodeResult {
+    /// Episode index.
+    pub episode: u32,
+    /// Why it ended.
+    pub outcome: Outcome,
+    /// Actions taken.
+    pub steps: u32,
+    /// Final odometry distance to the goal (cm).
+    pub final_distance: f64,
+}
+
+/// A recorded episode: every step, plus the true pose after each step from the physics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trace {
+    /// The episode's set-up.
+    pub episode: Episode,
+    /// The engine's records, one per action.
+    pub records: Vec<StepRecord>,
+    /// The true pose after each action (index-aligned with `records`).
+    pub truth: Vec<Pose>,
+    /// The result.
+    pub result: EpisodeResult,
+}
+
+/// Why a batch could not run.
+#[derive(Debug, Error)]
+pub enum BatchError {
+    /// The experiment names a world file, which batch mode cannot load yet.
+    #[error("experiment key `world`: {0}")]
+    World(String),
+}
+
+/// The physics world for an experiment (without per-episode obstacles).
+pub fn base_world(exp: &Experiment) -> Result<World, BatchError> {
+    if let Some(path) = &exp.world {
+        // sim-device's world-file loader is not available to batch mode yet; refusing is better
+        // than silently simulating a different world than the user asked for.
+        return Err(BatchError::World(format!(
+            "{} cannot be used by `lad batch` yet: remove the key to simulate the canonical noise-free world",
+            path.display()
+        )));
+    }
+    let max_speed = exp
+        .actions
+        .iter()
+        .map(|m| m.speed)
+        .max()
+        .unwrap_or(1)
+        .max(1000);
+    Ok(World {
+        geometry: physics::Geometry {
+            wheel_radius_cm: exp.geometry.wheel_radius,
+            axle_track_cm: exp.geometry.axle_track,
+            ticks_per_rev: exp.geometry.ticks_per_rev,
+            body_radius_cm: exp.robot_radius,
+            max_speed,
+        },
+        obstacles: Vec::new(),
+        bounds: None,
+        start: physics::Pose::new(exp.start.x, exp.start.y, exp.start.theta),
+        noise: physics::Noise::none(),
+    })
+}
+
+/// A simulation of one episode: `base` plus the episode's obstacles, seeded per episode.
+pub fn episode_sim(base: &World, episode: &Episode) -> Sim {
+    let mut world = base.clone();
+    world
+        .obstacles
+        .extend(episode.obstacles.iter().map(|d| Obstacle::Disc {
+            x: d.x,
+            y: d.y,
+            r: d.r,
+        }));
+    Sim::new(world, episode.sim_seed)
+}
+
+/// Runs one episode to its end without recording: the batch hot path.
+#[inline]
+pub fn run_episode(config: &EngineConfig, sim: &mut Sim, episode: &Episode) -> EpisodeResult {
+    let mut engine = Engine::new(config, &episode.setup);
+    let mut motion = engine.start(sim.ticks());
+    loop {
+        let out = sim.run_move(motion.left, motion.right, motion.speed);
+        match engine.advance(sim.ticks(), out.stalled) {
+            Next::Move(m) => motion = m,
+            Next::Done(outcome) => {
+                return EpisodeResult {
+                    episode: episode.setup.episode,
+                    outcome,
+                    steps: engine.steps(),
+                    final_distance: engine.distance(),
+                }
+            }
+        }
+    }
+}
+
+/// Runs one episode recording every step and the true pose (for pictures and logs).
+pub fn trace_episode(exp: &Experiment, seed: u64, index: u32) -> Result<Trace, BatchError> {
+    let config = exp.engine_config();
+    let episode = exp.episode(seed, index);
+    let mut sim = episode_sim(&base_world(exp)?, &episode);
+    let mut engine = Engine::new(&config, &episode.setup);
+    let mut motion = engine.start(sim.ticks());
+    let mut records = Vec::new();
+    let mut truth = Vec::new();
+    let outcome = loop {
+        let out = sim.run_move(motion.left, motion.right, motion.speed);
+        let step = engine.on_motion_done(sim.ticks(), out.stalled);
+        records.push(step.record);
+        let p = sim.pose();
+        truth.push(Pose {
+            x: p.x,
+            y: p.y,
+            theta: p.theta,
+        });
+        match step.next {
+            Next::Move(m) => motion = m,
+            Next::Done(o) => break o,
+        }
+    };
+    let result = EpisodeResult {
+        episode: index,
+        outcome,
+        steps: engine.steps(),
+        final_distance: engine.distance(),
+    };
+    Ok(Trace {
+        episode,
+        records,
+        truth,
+        result,
+    })
+}
+
+/// Live counters a progress display can poll while [`run`] works.
+#[derive(Debug, Default)]
+pub struct Progress {
+    /// Episodes finished.
+    pub episodes: AtomicU32,
+    /// Automaton steps taken in finished episodes.
+    pub steps: AtomicU64,
+}
+
+/// The results of a batch, indexed by episode.
+#[derive(Debug, Clone)]
+pub struct BatchRun {
+    /// One result per episode, in index order.
+    pub results: Vec<EpisodeResult>,
+    /// Wall time of the simulation.
+    pub wall: Duration,
+    /// Threads used.
+    pub threads: usize,
+}
+
+impl BatchRun {
+    /// Total automaton steps.
+    pub fn total_steps(&self) -> u64 {
+        self.results.iter().map(|r| u64::from(r.steps)).sum()
+    }
+}
+
+/// Runs episodes `0..episodes` of `exp` seeded with `seed` on `threads` worker threads
+/// (at least one). `progress` is updated as episodes finish.
+pub fn run(
+    exp: &Experiment,
+    seed: u64,
+    episodes: u32,
+    threads: usize,
+    progress: &Progress,
+) -> Result<BatchRun, BatchError> {
+    let world = base_world(exp)?;
+    let config = exp.engine_config();
+    let threads = threads.clamp(1, episodes.max(1) as usize);
+    let next = AtomicU32::new(0);
+    // Small chunks balance the load (episode lengths vary a hundredfold); the atomic is touched
+    // once per chunk, not per episode.
+    const CHUNK: u32 = 16;
+    let started = Instant::now();
+    let mut results: Vec<EpisodeResult> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..threads)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut out = Vec::new();
+                    loop {
+                        let first = next.fetch_add(CHUNK, Ordering::Relaxed);
+                        if first >= episodes {
+                            break;
+                        }
+                        let mut steps = 0u64;
+                        let last = first.saturating_add(CHUNK).min(episodes);
+                        for i in first..last {
+                            let episode = exp.episode(seed, i);
+                            let mut sim = episode_sim(&world, &episode);
+                            let r = run_episode(&config, &mut sim, &episode);
+                            steps += u64::from(r.steps);
+                            out.push(r);
+                        }
+                        progress.steps.fetch_add(steps, Ordering::Relaxed);
+                        progress.episodes.fetch_add(last - first, Ordering::Relaxed);
+                    }
+                    out
+                })
+            })
+            .collect();
+        // A worker can only fail by panicking, which would be a bug; propagate it as such.
+        workers
+            .into_iter()
+            .flat_map(|w| w.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            .collect()
+    });
+    let wall = started.elapsed();
+    results.sort_unstable_by_key(|r| r.episode);
+    Ok(BatchRun {
+        results,
+        wall,
+        threads,
+    })
+}
+
+/// Summary statistics of a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+pub struct Stats {
+    /// Sample size.
+    pub count: usize,
+    /// Mean (0 for an empty sample).
+    pub mean: f64,
+    /// Median (nearest rank; 0 for an empty sample).
+    pub median: f64,
+    /// 90th percentile (nearest rank).
+    pub p90: f64,
+    /// Minimum.
+    pub min: f64,
+    /// Maximum.
+    pub max: f64,
+}
+
+impl Stats {
+    /// Statistics of `values` (NaNs sort last; none arise from the engine).
+    pub fn of(values: impl IntoIterator<Item = f64>) -> Stats {
+        let mut v: Vec<f64> = values.into_iter().collect();
+        if v.is_empty() {
+            return Stats::default();
+        }
+        v.sort_unstable_by(f64::total_cmp);
+        let n = v.len();
+        // Nearest-rank percentile: the smallest value with at least q·n values at or below it.
+        let rank = |q: f64| v[((q * n as f64).ceil() as usize).clamp(1, n) - 1];
+        Stats {
+            count: n,
+            mean: v.iter().sum::<f64>() / n as f64,
+            median: rank(0.5),
+            p90: rank(0.9),
+            min: v[0],
+            max: v[n - 1],
+        }
+    }
+}
+
+/// The headline numbers of a batch.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// Episodes run.
+    pub episodes: usize,
+    /// Episodes that reached the goal.
+    pub reached: usize,
+    /// Episodes that hit the action limit.
+    pub gave_up: usize,
+    /// Episodes that hit the stall limit.
+    pub stalled: usize,
+    /// reached / episodes.
+    pub success_rate: f64,
+    /// Steps per episode, all episodes.
+    pub steps: Stats,
+    /// Steps per episode, reached episodes only.
+    pub steps_reached: Stats,
+    /// Final distance to the goal (cm), all episodes.
+    pub final_distance: Stats,
+    /// Total automaton steps.
+    pub total_steps: u64,
+    /// Wall time (s).
+    pub wall_time_s: f64,
+    /// Automaton steps per second of wall time.
+    pub steps_per_second: f64,
+    /// Threads used.
+    pub threads: usize,
+}
+
+impl Summary {
+    /// Summarises a batch.
+    pub fn of(run: &BatchRun) -> Summary {
+        let r = &run.results;
+        let count = |o: Outcome| r.iter().filter(|x| x.outcome == o).count();
+        let reached = count(Outcome::Reached);
+        let wall = run.wall.as_secs_f64();
+        let total = run.total_steps();
+        Summary {
+            episodes: r.len(),
+            reached,
+            gave_up: count(Outcome::GaveUp),
+            stalled: count(Outcome::Stalled),
+            success_rate: if r.is_empty() {
+                0.0
+            } else {
+                reached as f64 / r.len() as f64
+            },
+            steps: Stats::of(r.iter().map(|x| f64::from(x.steps))),
+            steps_reached: Stats::of(
+                r.iter()
+                    .filter(|x| x.outcome == Outcome::Reached)
+                    .map(|x| f64::from(x.steps)),
+            ),
+            final_distance: Stats::of(r.iter().map(|x| x.final_distance)),
+            total_steps: total,
+            wall_time_s: wall,
+            steps_per_second: if wall > 0.0 { total as f64 / wall } else { 0.0 },
+            threads: run.threads,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn results_do_not_depend_on_thread_count() {
+        for n in [1u8, 4] {
+            let exp = Experiment::preset(n).unwrap();
+            let p = Progress::default();
+            let one = run(&exp, 5, 100, 1, &p).unwrap().results;
+            let three = run(&exp, 5, 100, 3, &p).unwrap().results;
+            let eight = run(&exp, 5, 100, 8, &p).unwrap().results;
+            assert_eq!(one, three);
+            assert_eq!(one, eight);
+            assert_eq!(one.len(), 100);
+            assert!(one.iter().enumerate().all(|(i, r)| r.episode == i as u32));
+        }
+    }
+
+    #[test]
+    fn trace_matches_the_batch_hot_path() {
+        let exp = Experiment::preset(4).unwrap();
+        let p = Progress::default();
+        let batch = run(&exp, 11, 20, 2, &p).unwrap().results;
+        for i in [0u32, 7, 19] {
+            let t = trace_episode(&exp, 11, i).unwrap();
+            assert_eq!(t.result, batch[i as usize]);
+            assert_eq!(t.records.len(), t.result.steps as usize);
+            // Noise off: odometry from ticks equals the physics' true pose — until the first
+            // stall, where the encoders stop at whole ticks but the body at the exact contact.
+            for (r, truth) in t
+                .records
+                .iter()
+                .zip(&t.truth)
+                .take_while(|(r, _)| !r.stalled)
+            {
+                assert!((r.pose.x - truth.x).abs() < 1e-6 && (r.pose.y - truth.y).abs() < 1e-6);
+            }
+        }
+    }
+
+    #[test]
+    fn experiment_one_reaches_goals() {
+        let exp = Experiment::preset(1).unwrap();
+        let s = Summary::of(&run(&exp, 1, 200, 2, &Progress::default()).unwrap());
+        assert!(s.success_rate > 0.9, "{s:?}");
+        assert!(s.final_distance.max.is_finite());
+    }
+
+    #[test]
+    fn stats_nearest_rank() {
+        let s = Stats::of((1..=10).map(f64::from));
+        assert_eq!((s.median, s.p90, s.max, s.mean), (5.0, 9.0, 10.0, 5.5));
+        assert_eq!(Stats::of([]).count, 0);
+    }
+}
