@@ -1,0 +1,393 @@
+//! The conformance suite: PROTOCOL.md as executable checks against any device.
+//!
+//! The suite drives the device through a [`Probe`], which speaks the protocol frame by frame
+//! (no retransmission, no keep-alive) so that each check controls exactly what goes on the
+//! wire: a retransmission is the same frame written twice, a corrupt frame is a real frame with
+//! a flipped bit. Checks run in order and each leaves the device in a session with the watchdog
+//! armed, ready for the next.
+
+use std::time::Duration;
+
+use lad_protocol::frame::{encode_payload, Accumulator, Feed, FrameBuf};
+use lad_protocol::*;
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::time::{timeout_at, Instant};
+
+/// How long to wait for an answer that should come (generous: a Bluetooth round trip to an
+/// NXT behind the bridge is ~100 ms).
+const ANSWER: Duration = Duration::from_millis(1500);
+/// How long to wait to be sure nothing comes.
+const SILENCE: Duration = Duration::from_millis(300);
+/// Tolerance on tick counts (a real motor overshoots by a degree or two).
+pub const TICK_TOLERANCE: i32 = 3;
+
+/// Frame-level access to a device.
+pub struct Probe<T> {
+    io: T,
+    acc: Accumulator,
+    seq: u8,
+    /// Replies that arrived while waiting for another one.
+    backlog: Vec<Reply>,
+    /// Frames rejected by CRC or decoding on the way in.
+    pub corrupt_in: u32,
+}
+
+/// Why a probe operation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ProbeError {
+    /// Nothing arrived in time.
+    #[error("no reply within {0:?}")]
+    Silent(Duration),
+    /// The device closed the link.
+    #[error("the device disconnected")]
+    Disconnected,
+    /// I/O failure.
+    #[error("I/O error: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+impl<T: AsyncRead + AsyncWrite + Unpin> Probe<T> {
+    /// Wrap a connected stream.
+    pub fn new(io: T) -> Self {
+        Probe { io, acc: Accumulator::new(), seq: 0, backlog: vec![], corrupt_in: 0 }
+    }
+
+    /// The next sequence number to use.
+    pub fn next_seq(&mut self) -> u8 {
+        self.seq = self.seq.wrapping_add(1);
+        self.seq
+    }
+
+    /// Write raw bytes.
+    pub async fn write(&mut self, bytes: &[u8]) -> Result<(), ProbeError> {
+        self.io.write_all(bytes).await?;
+        self.io.flush().await?;
+        Ok(())
+    }
+
+    /// Frame and send a request; returns its frame so a check can send it again.
+    pub async fn send(&mut self, seq: u8, command: Command) -> Result<FrameBuf, ProbeError> {
+        let frame = FrameBuf::new(&Request { seq, command }).map_err(|_| std::io::Error::other("frame too large"))?;
+        self.write(frame.as_bytes()).await?;
+        Ok(frame)
+    }
+
+    /// Wait for the reply with `seq`, keeping others in the backlog.
+    pub async fn recv(&mut self, seq: u8, wait: Duration) -> Result<Response, ProbeError> {
+        if let Some(i) = self.backlog.iter().position(|r| r.seq == seq) {
+            return Ok(self.backlog.remove(i).response);
+        }
+        let deadline = Instant::now() + wait;
+        loop {
+            let reply = self.recv_any(deadline).await?;
+            if reply.seq == seq {
+                return Ok(reply.response);
+            }
+            self.backlog.push(reply);
+        }
+    }
+
+    /// Wait for any reply until `deadline`.
+    pub async fn recv_any(&mut self, deadline: Instant) -> Result<Reply, ProbeError> {
+        let mut buf = [0u8; 256];
+        loop {
+            let n = match timeout_at(deadline, self.io.read(&mut buf)).await {
+                Err(_) => return Err(ProbeError::Silent(deadline.saturating_duration_since(Instant::now()))),
+                Ok(Ok(0)) => return Err(ProbeError::Disconnected),
+                Ok(Ok(n)) => n,
+                Ok(Err(e)) if e.raw_os_error() == Some(5) => return Err(ProbeError::Disconnected),
+                Ok(Err(e)) => return Err(e.into()),
+            };
+            let mut rest = &buf[..n];
+            let mut got = None;
+            while !rest.is_empty() {
+                match self.acc.feed::<Reply>(rest) {
+                    Feed::Consumed => break,
+                    Feed::Frame { msg, remaining } => {
+                        if got.is_none() {
+                            got = Some(msg);
+                        } else {
+                            self.backlog.push(msg);
+                        }
+                        rest = remaining;
+                    }
+                    Feed::Corrupt { remaining, .. } | Feed::Overflow { remaining } => {
+                        self.corrupt_in += 1;
+                        rest = remaining;
+                    }
+                }
+            }
+            if let Some(r) = got {
+                return Ok(r);
+            }
+        }
+    }
+
+    /// Send and wait for the answer.
+    pub async fn call(&mut self, command: Command) -> Result<Response, ProbeError> {
+        let seq = self.next_seq();
+        self.send(seq, command.clone()).await?;
+        self.recv(seq, ANSWER + Duration::from_micros(command.busy_us())).await
+    }
+
+    /// Expect nothing at all for `wait`.
+    pub async fn expect_silence(&mut self, wait: Duration) -> Result<(), String> {
+        match self.recv_any(Instant::now() + wait).await {
+            Err(ProbeError::Silent(_)) => Ok(()),
+            Ok(r) => Err(format!("expected no reply, got {r:?}")),
+            Err(e) => Err(e.to_string()),
+        }
+    }
+}
+
+/// The outcome of one check.
+#[derive(Debug, Clone)]
+pub struct CheckResult {
+    /// Short name.
+    pub name: &'static str,
+    /// What PROTOCOL.md section it checks.
+    pub section: &'static str,
+    /// `Ok(detail)` or `Err(what went wrong)`.
+    pub outcome: Result<String, String>,
+}
+
+type Outcome = Result<String, String>;
+
+fn report(r: Result<Response, ProbeError>) -> Result<Report, String> {
+    match r {
+        Ok(Response::Report(rep)) => Ok(rep),
+        Ok(other) => Err(format!("expected a Report, got {other:?}")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+fn expect_error(r: Result<Response, ProbeError>, want: ErrorCode) -> Outcome {
+    match r {
+        Ok(Response::Error(code)) if code == want => Ok(format!("{want:?}")),
+        Ok(other) => Err(format!("expected Error({want:?}), got {other:?}")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+fn near(got: i32, want: i32) -> bool {
+    (got - want).abs() <= TICK_TOLERANCE
+}
+
+/// Run every check in order. `info` of the device is returned for the report header.
+pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(probe: &mut Probe<T>) -> (Option<DeviceInfo>, Vec<CheckResult>) {
+    let mut results = Vec::new();
+    let mut info = None;
+    macro_rules! check {
+        ($name:expr, $section:expr, $body:expr) => {{
+            let outcome: Outcome = $body;
+            results.push(CheckResult { name: $name, section: $section, outcome });
+        }};
+    }
+    // Flush whatever a previous host left half-written.
+    let _ = probe.write(&[0]).await;
+
+    check!("no session before Hello", "§6", expect_error(probe.call(Command::GetReport).await, ErrorCode::NoSession));
+    check!("ping without session", "§4.1", match probe.call(Command::Ping).await {
+        Ok(Response::Pong) => Ok("Pong".into()),
+        other => Err(format!("{other:?}")),
+    });
+    check!("version mismatch", "§6", expect_error(
+        probe.call(Command::Hello { version: PROTOCOL_VERSION + 1 }).await,
+        ErrorCode::VersionMismatch { supported: PROTOCOL_VERSION },
+    ));
+    check!("handshake", "§6", match probe.call(Command::Hello { version: PROTOCOL_VERSION }).await {
+        Ok(Response::Hello(i)) if i.version == PROTOCOL_VERSION && i.ticks_per_rev > 0 && i.max_speed > 0 => {
+            let d = format!("{:?} '{}' fw {} ({} ticks/rev, max {} ticks/s)", i.kind, i.name, i.firmware, i.ticks_per_rev, i.max_speed);
+            info = Some(i);
+            Ok(d)
+        }
+        Ok(other) => Err(format!("bad Hello reply {other:?}")),
+        Err(e) => Err(e.to_string()),
+    });
+    let Some(dev) = info.clone() else {
+        return (None, results);
+    };
+    let speed = 360.min(dev.max_speed);
+    check!("motion refused until armed", "§7", expect_error(
+        probe.call(Command::Move { left: 10, right: 10, speed }).await,
+        ErrorCode::NotArmed,
+    ));
+    check!("bad arguments", "§4.2", {
+        let a = expect_error(probe.call(Command::ArmWatchdog { period_ms: 0 }).await, ErrorCode::BadArgument);
+        let b = probe.call(Command::ArmWatchdog { period_ms: 1000 }).await;
+        let c = expect_error(probe.call(Command::Move { left: 1, right: 1, speed: 0 }).await, ErrorCode::BadArgument);
+        let d = match dev.max_speed.checked_add(1) {
+            Some(s) => expect_error(probe.call(Command::Move { left: 1, right: 1, speed: s }).await, ErrorCode::BadArgument),
+            None => Ok(String::new()),
+        };
+        match (a, report(b), c, d) {
+            (Ok(_), Ok(_), Ok(_), Ok(_)) => Ok("period 0, speed 0, speed > max".into()),
+            (a, b, c, d) => Err(format!("{a:?} / arm {b:?} / {c:?} / {d:?}")),
+        }
+    });
+    check!("report after Hello starts at zero", "§6", match report(probe.call(Command::GetReport).await) {
+        Ok(r) if r.left == 0 && r.right == 0 && r.state == MotionState::Idle => Ok("0, 0, Idle".into()),
+        Ok(r) => Err(format!("{r:?}")),
+        Err(e) => Err(e),
+    });
+    check!("move: ticks, state, done_seq", "§4.1", {
+        let mut detail = Vec::new();
+        let mut err = None;
+        let mut at = (0, 0);
+        for (l, r) in [(45, 45), (45, 0), (0, -45), (-45, -45), (-45, 0), (0, 45)] {
+            let seq = probe.next_seq();
+            let sent = probe.send(seq, Command::Move { left: l, right: r, speed }).await;
+            let busy = Duration::from_micros(Command::Move { left: l, right: r, speed }.busy_us());
+            match (sent, report(probe.recv(seq, ANSWER + busy).await)) {
+                (Ok(_), Ok(rep)) => {
+                    let want = (at.0 + l, at.1 + r);
+                    if !near(rep.left, want.0) || !near(rep.right, want.1) || rep.state != MotionState::Idle || rep.done_seq != seq {
+                        err = Some(format!("after Move({l},{r}) from {at:?}: {rep:?}"));
+                        break;
+                    }
+                    at = (rep.left, rep.right);
+                    detail.push(format!("({},{})", rep.left, rep.right));
+                }
+                (Err(e), _) => {
+                    err = Some(e.to_string());
+                    break;
+                }
+                (_, Err(e)) => {
+                    err = Some(format!("Move({l},{r}): {e}"));
+                    break;
+                }
+            }
+        }
+        err.map_or_else(|| Ok(detail.join(" ")), Err)
+    });
+    check!("move takes its time on the device clock", "§4.1", {
+        let a = report(probe.call(Command::GetReport).await);
+        let b = report(probe.call(Command::Move { left: 90, right: 90, speed }).await);
+        match (a, b) {
+            (Ok(a), Ok(b)) => {
+                let dt = b.time_us.wrapping_sub(a.time_us) as f64;
+                let want = 90.0 / f64::from(speed) * 1e6;
+                if dt >= 0.8 * want && dt <= 3.0 * want + 200_000.0 {
+                    Ok(format!("{:.0} ms for {:.0} ms of motion", dt / 1000.0, want / 1000.0))
+                } else {
+                    Err(format!("device clock advanced {dt} µs for a {want} µs move"))
+                }
+            }
+            (a, b) => Err(format!("{a:?} {b:?}")),
+        }
+    });
+    check!("retransmitted command executed once", "§5", {
+        let before = report(probe.call(Command::GetReport).await);
+        let seq = probe.next_seq();
+        let cmd = Command::Move { left: 30, right: 30, speed };
+        let frame = probe.send(seq, cmd.clone()).await;
+        let first = probe.recv(seq, ANSWER + Duration::from_micros(cmd.busy_us())).await;
+        // The host "lost" that reply and sends the very same frame again, twice.
+        let mut again = Vec::new();
+        if let Ok(f) = &frame {
+            for _ in 0..2 {
+                let _ = probe.write(f.as_bytes()).await;
+                again.push(probe.recv(seq, ANSWER).await);
+            }
+        }
+        let after = report(probe.call(Command::GetReport).await);
+        match (before, report(first), after) {
+            (Ok(b), Ok(f), Ok(a)) => {
+                let cached_ok = again.iter().all(|r| matches!(r, Ok(Response::Report(x)) if *x == f));
+                if !near(a.left - b.left, 30) || !near(a.right - b.right, 30) {
+                    Err(format!("moved {} / {} ticks, want 30 once", a.left - b.left, a.right - b.right))
+                } else if !cached_ok {
+                    Err(format!("retransmissions not answered with the cached reply: {again:?}"))
+                } else {
+                    Ok("moved 30 ticks once; both copies got the cached reply".into())
+                }
+            }
+            (b, f, a) => Err(format!("{b:?} {f:?} {a:?}")),
+        }
+    });
+    check!("corrupt frame ignored", "§2", {
+        let before = report(probe.call(Command::GetReport).await);
+        let seq = probe.next_seq();
+        let mut bytes = FrameBuf::new(&Request { seq, command: Command::Move { left: 200, right: 200, speed } })
+            .map(|f| f.as_bytes().to_vec())
+            .unwrap_or_default();
+        if bytes.len() > 4 {
+            bytes[3] ^= 0x04; // one bit error inside a tick count
+        }
+        let _ = probe.write(&bytes).await;
+        let silent = probe.expect_silence(SILENCE).await;
+        let after = report(probe.call(Command::GetReport).await);
+        match (before, silent, after) {
+            (Ok(b), Ok(()), Ok(a)) if a.left == b.left && a.right == b.right => Ok("no reply, no motion".into()),
+            (b, s, a) => Err(format!("before {b:?}, silence {s:?}, after {a:?}")),
+        }
+    });
+    check!("garbage then resynchronisation", "§2", {
+        let junk: Vec<u8> = (0..200u32).map(|i| (i.wrapping_mul(97) % 251) as u8 | 1).chain([0]).collect();
+        let _ = probe.write(&junk).await;
+        match probe.call(Command::Ping).await {
+            Ok(Response::Pong) => Ok("200 junk bytes, then Ping answered".into()),
+            other => Err(format!("{other:?}")),
+        }
+    });
+    check!("unknown message answered with typed error", "§4.2", {
+        let seq = probe.next_seq();
+        let mut buf = [0u8; MAX_FRAME];
+        match encode_payload(&[seq, 0x63], &mut buf) {
+            Ok(n) => {
+                let _ = probe.write(&buf[..n]).await;
+                expect_error(probe.recv(seq, ANSWER).await, ErrorCode::UnknownMessage)
+            }
+            Err(_) => Err("cannot build frame".into()),
+        }
+    });
+    check!("stop ends a running move, both answered", "§4.1", {
+        let seq = probe.next_seq();
+        let long = Command::Move { left: 4 * i32::from(speed), right: 4 * i32::from(speed), speed };
+        let _ = probe.send(seq, long.clone()).await;
+        let stop = probe.call(Command::Stop).await;
+        let mv = probe.recv(seq, ANSWER + Duration::from_micros(long.busy_us())).await;
+        match (report(stop), report(mv)) {
+            (Ok(s), Ok(m)) if s.state != MotionState::Moving && m.state != MotionState::Moving && s.done_seq == seq => {
+                let again = report(probe.call(Command::GetReport).await);
+                match again {
+                    Ok(a) if a.left == s.left && a.right == s.right => Ok(format!("stopped at {} ticks", s.left)),
+                    other => Err(format!("wheels still turning after Stop: {other:?} vs {s:?}")),
+                }
+            }
+            (s, m) => Err(format!("stop {s:?}, move {m:?}")),
+        }
+    });
+    check!("watchdog trip and re-arm", "§7", {
+        let armed = report(probe.call(Command::ArmWatchdog { period_ms: 200 }).await);
+        let go = report(probe.call(Command::SetSpeed { left: speed as i16, right: speed as i16 }).await);
+        tokio::time::sleep(Duration::from_millis(500)).await; // silence: the watchdog must fire
+        let tripped = report(probe.call(Command::GetReport).await);
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let still = report(probe.call(Command::GetReport).await);
+        let refused = expect_error(probe.call(Command::Move { left: 1, right: 1, speed }).await, ErrorCode::NotArmed);
+        let rearmed = report(probe.call(Command::ArmWatchdog { period_ms: 1000 }).await);
+        let moves = report(probe.call(Command::Move { left: 5, right: 5, speed }).await);
+        match (armed, go, tripped, still, refused, rearmed, moves) {
+            (Ok(_), Ok(_), Ok(t), Ok(s), Ok(_), Ok(r), Ok(m))
+                if t.state == MotionState::WatchdogTripped
+                    && s.left == t.left
+                    && r.state != MotionState::WatchdogTripped
+                    && m.state == MotionState::Idle =>
+            {
+                Ok("tripped after 200 ms silence, motors stopped, NotArmed until re-armed".into())
+            }
+            other => Err(format!("{other:?}")),
+        }
+    });
+    check!("Hello resets the session", "§6", {
+        let hello = probe.call(Command::Hello { version: PROTOCOL_VERSION }).await;
+        let r = report(probe.call(Command::GetReport).await);
+        let refused = expect_error(probe.call(Command::Move { left: 1, right: 1, speed }).await, ErrorCode::NotArmed);
+        match (hello, r, refused) {
+            (Ok(Response::Hello(_)), Ok(r), Ok(_)) if r.left == 0 && r.right == 0 => Ok("counters zero, watchdog disarmed".into()),
+            other => Err(format!("{other:?}")),
+        }
+    });
+    (info, results)
+}

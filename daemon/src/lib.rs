@@ -1,0 +1,15 @@
+//! The host side of lad: the learning automaton, odometry, the experiment engine and the
+//! plumbing the `lad` binary's subcommands share.
+//!
+//! Layout: pure, sans-IO logic (`automaton`, `odometry`, `engine`, `experiment`) is driven by
+//! thin drivers: the live loop over a protocol link (`cmd/run.rs`) and in-process batch
+//! simulation (`cmd/batch.rs`) feed the very same [`engine`].
+
+pub mod automaton;
+pub mod conformance;
+pub mod batch;
+pub mod engine;
+pub mod experiment;
+pub mod odometry;
+pub mod plot;
+pub mod robot_spec;

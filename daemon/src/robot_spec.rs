@@ -1,0 +1,273 @@
+//! `--robot` values, and opening the link they name.
+//!
+//! `sim` and `sim:WORLD.toml` start the emulator (`sim-device`) as a child process on a fresh
+//! pseudo-terminal and connect to it exactly as to a USB-serial robot; `serial:PATH[@BAUD]`
+//! opens a serial device. Either way the result is a protocol [`Client`] over a real serial
+//! port, so every `lad` command exercises the same stack a real robot uses.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::str::FromStr;
+
+use lad_protocol::client::Client;
+use lad_protocol::host::LinkConfig;
+use thiserror::Error;
+use tokio_serial::{SerialPort, SerialPortBuilderExt, SerialStream};
+
+/// Default baud rate for `serial:` robots. (A pty ignores it.)
+pub const DEFAULT_BAUD: u32 = 115_200;
+
+/// What `--robot` names.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RobotSpec {
+    /// The emulator, with an optional world file.
+    Sim {
+        /// World file for `sim-device --world`.
+        world: Option<PathBuf>,
+    },
+    /// A device on a serial port.
+    Serial {
+        /// Device path, e.g. `/dev/ttyACM0`.
+        path: PathBuf,
+        /// Baud rate.
+        baud: u32,
+    },
+}
+
+/// Problems with `--robot` or the link it names. Each message says what to do.
+#[derive(Debug, Error)]
+pub enum RobotError {
+    /// Not a form we know.
+    #[error("unknown robot '{0}': use sim, sim:WORLD.toml or serial:PATH[@BAUD]")]
+    Syntax(String),
+    /// `@BAUD` is not a number.
+    #[error("bad baud rate in '{0}': use serial:PATH@115200")]
+    Baud(String),
+    /// The serial device does not exist.
+    #[error("serial port {0} does not exist: check the cable or pairing (ls /dev/tty* /dev/rfcomm*)")]
+    NoSuchPort(PathBuf),
+    /// Someone else has the port.
+    #[error("serial port {0} is busy: another program has it open (another lad? ModemManager?); close it and retry")]
+    Busy(PathBuf),
+    /// Permission denied.
+    #[error("no permission to open {0}: add yourself to the 'dialout' group (sudo usermod -aG dialout $USER) and log in again")]
+    Permission(PathBuf),
+    /// Any other failure to open.
+    #[error("cannot open serial port {path}: {source}")]
+    Open {
+        /// The port.
+        path: PathBuf,
+        /// Why.
+        source: tokio_serial::Error,
+    },
+    /// The emulator binary is missing.
+    #[error("cannot find the sim-device binary (looked next to lad and on PATH): build it with `cargo build --workspace`, or set LAD_SIM_DEVICE")]
+    NoEmulator,
+    /// The emulator failed to start.
+    #[error("sim-device did not start: {0}")]
+    EmulatorStart(String),
+}
+
+impl FromStr for RobotSpec {
+    type Err = RobotError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s == "sim" {
+            return Ok(RobotSpec::Sim { world: None });
+        }
+        if let Some(world) = s.strip_prefix("sim:") {
+            if world.is_empty() {
+                return Err(RobotError::Syntax(s.into()));
+            }
+            return Ok(RobotSpec::Sim { world: Some(world.into()) });
+        }
+        if let Some(rest) = s.strip_prefix("serial:") {
+            let (path, baud) = match rest.rsplit_once('@') {
+                Some((p, b)) => (p, b.parse().map_err(|_| RobotError::Baud(s.into()))?),
+                None => (rest, DEFAULT_BAUD),
+            };
+            if path.is_empty() {
+                return Err(RobotError::Syntax(s.into()));
+            }
+            return Ok(RobotSpec::Serial { path: path.into(), baud });
+        }
+        Err(RobotError::Syntax(s.into()))
+    }
+}
+
+/// How to start the emulator for `sim` robots.
+#[derive(Debug, Clone)]
+pub struct SimOptions {
+    /// `--time-scale`: 1 real time, 0 deterministic fast mode.
+    pub time_scale: f64,
+    /// `--seed` for the emulator's noise.
+    pub seed: u64,
+    /// `--noise`.
+    pub noise: Option<String>,
+    /// `--truth-log FILE`.
+    pub truth_log: Option<PathBuf>,
+}
+
+impl Default for SimOptions {
+    fn default() -> Self {
+        SimOptions { time_scale: 1.0, seed: 1, noise: None, truth_log: None }
+    }
+}
+
+/// A running `sim-device`, killed when dropped.
+#[derive(Debug)]
+pub struct Emulator {
+    child: Child,
+    /// The pty the emulator serves.
+    pub pty: PathBuf,
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Find the `sim-device` executable: `$LAD_SIM_DEVICE`, next to this executable (or one level
+/// up, for test binaries in `target/*/deps`), then `PATH`.
+pub fn find_sim_device() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("LAD_SIM_DEVICE") {
+        return Some(p.into());
+    }
+    let exe = std::env::current_exe().ok()?;
+    for dir in exe.ancestors().skip(1).take(2) {
+        let candidate = dir.join("sim-device");
+        if candidate.is_file() {
+            return Some(candidate);
+        }
+    }
+    let path = std::env::var_os("PATH")?;
+    std::env::split_paths(&path).map(|d| d.join("sim-device")).find(|p| p.is_file())
+}
+
+impl Emulator {
+    /// Start `sim-device` on a new pty and wait for it to announce the pty's path.
+    pub fn start(world: Option<&Path>, opts: &SimOptions) -> Result<Emulator, RobotError> {
+        let bin = find_sim_device().ok_or(RobotError::NoEmulator)?;
+        let mut cmd = Command::new(&bin);
+        cmd.arg("--time-scale").arg(opts.time_scale.to_string()).arg("--seed").arg(opts.seed.to_string());
+        if let Some(w) = world {
+            cmd.arg("--world").arg(w);
+        }
+        if let Some(n) = &opts.noise {
+            cmd.arg("--noise").arg(n);
+        }
+        if let Some(t) = &opts.truth_log {
+            cmd.arg("--truth-log").arg(t);
+        }
+        cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
+        let mut child = cmd.spawn().map_err(|e| RobotError::EmulatorStart(format!("{}: {e}", bin.display())))?;
+        let stdout = child.stdout.take().ok_or_else(|| RobotError::EmulatorStart("no stdout".into()))?;
+        let mut line = String::new();
+        let read = BufReader::new(stdout).read_line(&mut line);
+        match (read, line.strip_prefix("pty: ")) {
+            (Ok(_), Some(path)) => Ok(Emulator { child, pty: PathBuf::from(path.trim_end()) }),
+            _ => {
+                // It exited or printed something else: its stderr says why.
+                let _ = child.kill();
+                let mut err = String::new();
+                if let Some(e) = child.stderr.take() {
+                    let _ = BufReader::new(e).read_line(&mut err);
+                }
+                let _ = child.wait();
+                let why = if err.trim().is_empty() { line.trim().to_string() } else { err.trim().to_string() };
+                Err(RobotError::EmulatorStart(why))
+            }
+        }
+    }
+}
+
+/// Open a serial port for the protocol: exclusive (a second opener gets `Busy`), raw, with any
+/// stale input from an earlier session discarded.
+pub fn open_serial(path: &Path, baud: u32) -> Result<SerialStream, RobotError> {
+    let path_str = path.to_string_lossy();
+    let port = tokio_serial::new(path_str.as_ref(), baud)
+        .timeout(std::time::Duration::from_millis(100))
+        .open_native_async()
+        .map_err(|e| classify_open_error(path, e))?;
+    let _ = port.clear(tokio_serial::ClearBuffer::All);
+    Ok(port)
+}
+
+fn classify_open_error(path: &Path, e: tokio_serial::Error) -> RobotError {
+    use tokio_serial::ErrorKind;
+    match e.kind {
+        ErrorKind::NoDevice if !path.exists() => RobotError::NoSuchPort(path.into()),
+        ErrorKind::Io(std::io::ErrorKind::NotFound) => RobotError::NoSuchPort(path.into()),
+        ErrorKind::Io(std::io::ErrorKind::PermissionDenied) => RobotError::Permission(path.into()),
+        _ if e.description.contains("busy") || e.description.contains("Resource busy") => RobotError::Busy(path.into()),
+        _ if !path.exists() => RobotError::NoSuchPort(path.into()),
+        _ => RobotError::Open { path: path.into(), source: e },
+    }
+}
+
+/// An open link to a robot, and the emulator behind it if we started one.
+#[derive(Debug)]
+pub struct Connection {
+    /// The protocol client.
+    pub client: Client<SerialStream>,
+    /// The emulator process, for `sim` robots; dropping it kills it.
+    pub emulator: Option<Emulator>,
+    /// The port path.
+    pub path: PathBuf,
+}
+
+impl RobotSpec {
+    /// Open the link (starting the emulator for `sim`). Needs a tokio runtime.
+    pub fn connect(&self, sim: &SimOptions, config: LinkConfig) -> Result<Connection, RobotError> {
+        let (path, baud, emulator) = match self {
+            RobotSpec::Sim { world } => {
+                let emu = Emulator::start(world.as_deref(), sim)?;
+                (emu.pty.clone(), DEFAULT_BAUD, Some(emu))
+            }
+            RobotSpec::Serial { path, baud } => (path.clone(), *baud, None),
+        };
+        let port = open_serial(&path, baud)?;
+        Ok(Connection { client: Client::new(port, config), emulator, path })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_every_form() {
+        assert_eq!("sim".parse::<RobotSpec>().unwrap(), RobotSpec::Sim { world: None });
+        assert_eq!("sim:w.toml".parse::<RobotSpec>().unwrap(), RobotSpec::Sim { world: Some("w.toml".into()) });
+        assert_eq!(
+            "serial:/dev/ttyACM0".parse::<RobotSpec>().unwrap(),
+            RobotSpec::Serial { path: "/dev/ttyACM0".into(), baud: DEFAULT_BAUD }
+        );
+        assert_eq!(
+            "serial:/dev/ttyUSB1@9600".parse::<RobotSpec>().unwrap(),
+            RobotSpec::Serial { path: "/dev/ttyUSB1".into(), baud: 9600 }
+        );
+    }
+
+    #[test]
+    fn rejects_with_a_hint() {
+        for bad in ["", "simulator", "sim:", "serial:", "usb:/dev/x"] {
+            let e = bad.parse::<RobotSpec>().unwrap_err().to_string();
+            assert!(e.contains("use sim, sim:WORLD.toml or serial:PATH"), "{bad}: {e}");
+        }
+        let e = "serial:/dev/x@fast".parse::<RobotSpec>().unwrap_err().to_string();
+        assert!(e.contains("serial:PATH@115200"), "{e}");
+    }
+
+    #[test]
+    fn missing_port_is_named() {
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        let _guard = rt.enter();
+        let e = open_serial(Path::new("/dev/does-not-exist-lad"), 115_200).unwrap_err();
+        assert!(matches!(e, RobotError::NoSuchPort(_)), "{e:?}");
+        assert!(e.to_string().contains("/dev/does-not-exist-lad"));
+    }
+}
