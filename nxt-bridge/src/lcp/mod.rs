@@ -163,8 +163,8 @@ pub fn encode_request<C: LcpCommand>(command: &C, reply: ReplyMode) -> Result<Ve
 ///
 /// The checks, in order: at least the 3-byte header ([`LcpError::TooShort`]); type byte 0x02
 /// ([`LcpError::NotAReply`]); the echoed opcode is `C::OPCODE` ([`LcpError::OpcodeMismatch`]);
-/// the status byte is 0x00 ([`LcpError::Status`], checked before the length because a brick
-/// answers an error with the bare 3-byte header); the payload has exactly `C::REPLY_LEN` bytes
+/// the status byte is 0x00 ([`LcpError::Status`], checked before the length because an error
+/// reply may be the bare 3-byte header or padded with zeros); the payload has exactly `C::REPLY_LEN` bytes
 /// ([`LcpError::WrongLength`]).
 pub fn decode_reply<C: LcpCommand>(telegram: &[u8]) -> Result<C::Reply, LcpError> {
     let Some((&[kind, opcode, status], payload)) = telegram.split_first_chunk::<REPLY_HEADER_LEN>()
@@ -241,8 +241,10 @@ pub fn decode_request_body<C: LcpCommand>(body: &[u8]) -> Result<C, LcpError> {
     C::decode_body(body)
 }
 
-/// Appends the reply telegram to a `C` request: the full layout on success, the bare header
-/// `02 <opcode> <status>` on failure (as the NXT firmware does).
+/// Appends the reply telegram to a `C` request: `02 <opcode> 00` and the payload on success;
+/// on failure `02 <opcode> <status>` followed by `C::REPLY_LEN` zero bytes, the full reply
+/// length, as the NXT firmware pads a failed GETOUTPUTSTATE. (A reply to an opcode the brick does
+/// not know has no layout and is the bare 3-byte header.)
 pub fn encode_reply<C: LcpCommand>(result: Result<&C::Reply, ErrorStatus>, out: &mut Vec<u8>) {
     out.push(TelegramType::Reply.to_byte());
     out.push(C::OPCODE);
@@ -251,7 +253,10 @@ pub fn encode_reply<C: LcpCommand>(result: Result<&C::Reply, ErrorStatus>, out: 
             out.push(0x00);
             C::encode_reply(reply, out);
         }
-        Err(status) => out.push(status.to_byte()),
+        Err(status) => {
+            out.push(status.to_byte());
+            out.resize(out.len() + C::REPLY_LEN, 0);
+        }
     }
 }
 
