@@ -12,6 +12,8 @@ use std::str::FromStr;
 
 use lad_protocol::client::Client;
 use lad_protocol::host::LinkConfig;
+use nix::fcntl::{Flock, FlockArg};
+use std::os::unix::fs::OpenOptionsExt;
 use thiserror::Error;
 use tokio_serial::{SerialPort, SerialPortBuilderExt, SerialStream};
 
@@ -107,11 +109,13 @@ pub struct SimOptions {
     pub noise: Option<String>,
     /// `--truth-log FILE`.
     pub truth_log: Option<PathBuf>,
+    /// Further arguments passed through verbatim (tests use `--link`, `--once`).
+    pub extra_args: Vec<String>,
 }
 
 impl Default for SimOptions {
     fn default() -> Self {
-        SimOptions { time_scale: 1.0, seed: 1, noise: None, truth_log: None }
+        SimOptions { time_scale: 1.0, seed: 1, noise: None, truth_log: None, extra_args: Vec::new() }
     }
 }
 
@@ -121,6 +125,18 @@ pub struct Emulator {
     child: Child,
     /// The pty the emulator serves.
     pub pty: PathBuf,
+}
+
+impl Emulator {
+    /// The emulator's process id (tests kill it to simulate an unplugged robot).
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Wait for the emulator to exit by itself (`--once`), returning its exit status.
+    pub fn wait(&mut self) -> std::io::Result<std::process::ExitStatus> {
+        self.child.wait()
+    }
 }
 
 impl Drop for Emulator {
@@ -162,6 +178,7 @@ impl Emulator {
         if let Some(t) = &opts.truth_log {
             cmd.arg("--truth-log").arg(t);
         }
+        cmd.args(&opts.extra_args);
         cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
         let mut child = cmd.spawn().map_err(|e| RobotError::EmulatorStart(format!("{}: {e}", bin.display())))?;
         let stdout = child.stdout.take().ok_or_else(|| RobotError::EmulatorStart("no stdout".into()))?;
@@ -184,16 +201,67 @@ impl Emulator {
     }
 }
 
+/// An open serial port, exclusively ours: the stream plus an advisory `flock` on the device.
+///
+/// serialport already sets `TIOCEXCL`, but Linux lets root through that; the `flock` also
+/// stops a second `lad` running as root (CI, a Raspberry Pi) from sharing the robot.
+#[derive(Debug)]
+pub struct Port {
+    stream: SerialStream,
+    _lock: Flock<std::fs::File>,
+}
+
+impl tokio::io::AsyncRead for Port {
+    fn poll_read(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &mut tokio::io::ReadBuf<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.stream).poll_read(cx, buf)
+    }
+}
+
+impl tokio::io::AsyncWrite for Port {
+    fn poll_write(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &[u8],
+    ) -> std::task::Poll<std::io::Result<usize>> {
+        std::pin::Pin::new(&mut self.stream).poll_write(cx, buf)
+    }
+    fn poll_flush(mut self: std::pin::Pin<&mut Self>, cx: &mut std::task::Context<'_>) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.stream).poll_flush(cx)
+    }
+    fn poll_shutdown(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.stream).poll_shutdown(cx)
+    }
+}
+
 /// Open a serial port for the protocol: exclusive (a second opener gets `Busy`), raw, with any
 /// stale input from an earlier session discarded.
-pub fn open_serial(path: &Path, baud: u32) -> Result<SerialStream, RobotError> {
+pub fn open_serial(path: &Path, baud: u32) -> Result<Port, RobotError> {
+    // Take the lock first, through a separate descriptor: flock conflicts between any two
+    // open file descriptions of the same device, so this is all it takes.
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits() | nix::fcntl::OFlag::O_NOCTTY.bits())
+        .open(path)
+        .map_err(|e| match e.kind() {
+            std::io::ErrorKind::NotFound => RobotError::NoSuchPort(path.into()),
+            std::io::ErrorKind::PermissionDenied => RobotError::Permission(path.into()),
+            _ => RobotError::Busy(path.into()),
+        })?;
+    let lock = Flock::lock(file, FlockArg::LockExclusiveNonblock).map_err(|_| RobotError::Busy(path.into()))?;
     let path_str = path.to_string_lossy();
     let port = tokio_serial::new(path_str.as_ref(), baud)
         .timeout(std::time::Duration::from_millis(100))
         .open_native_async()
         .map_err(|e| classify_open_error(path, e))?;
     let _ = port.clear(tokio_serial::ClearBuffer::All);
-    Ok(port)
+    Ok(Port { stream: port, _lock: lock })
 }
 
 fn classify_open_error(path: &Path, e: tokio_serial::Error) -> RobotError {
@@ -212,7 +280,7 @@ fn classify_open_error(path: &Path, e: tokio_serial::Error) -> RobotError {
 #[derive(Debug)]
 pub struct Connection {
     /// The protocol client.
-    pub client: Client<SerialStream>,
+    pub client: Client<Port>,
     /// The emulator process, for `sim` robots; dropping it kills it.
     pub emulator: Option<Emulator>,
     /// The port path.
