@@ -43,20 +43,24 @@ pub struct Trace {
 /// Why a batch could not run.
 #[derive(Debug, Error)]
 pub enum BatchError {
-    /// The experiment names a world file, which batch mode cannot load yet.
+    /// The experiment's world file could not be loaded.
     #[error("experiment key `world`: {0}")]
-    World(String),
+    World(#[from] sim_device::world::WorldError),
 }
 
 /// The physics world for an experiment (without per-episode obstacles).
+///
+/// Without a `world` key this is the canonical noise-free world built from the experiment's
+/// own geometry. With one, the world file is the physical truth (its geometry, noise, bounds
+/// and obstacles) while the engine's odometry keeps the experiment's geometry, which is how a
+/// miscalibrated robot behaves; the start pose is always the experiment's, so that odometry and
+/// physics start from the same place.
 pub fn base_world(exp: &Experiment) -> Result<World, BatchError> {
+    let start = physics::Pose::new(exp.start.x, exp.start.y, exp.start.theta);
     if let Some(path) = &exp.world {
-        // sim-device's world-file loader is not available to batch mode yet; refusing is better
-        // than silently simulating a different world than the user asked for.
-        return Err(BatchError::World(format!(
-            "{} cannot be used by `lad batch` yet: remove the key to simulate the canonical noise-free world",
-            path.display()
-        )));
+        let mut world = sim_device::world::load(path)?;
+        world.start = start;
+        return Ok(world);
     }
     let max_speed = exp
         .actions
@@ -75,7 +79,7 @@ pub fn base_world(exp: &Experiment) -> Result<World, BatchError> {
         },
         obstacles: Vec::new(),
         bounds: None,
-        start: physics::Pose::new(exp.start.x, exp.start.y, exp.start.theta),
+        start,
         noise: physics::Noise::none(),
     })
 }

@@ -146,12 +146,14 @@ pub enum ExperimentError {
     #[error("there is no experiment {0}: use a preset 1–{PRESETS} or the path of a TOML file")]
     UnknownPreset(String),
     /// The file could not be read.
-    #[error("cannot read experiment file {path}: {source}")]
+    // The io error is part of the message rather than a `source`, so that printing the chain
+    // (anyhow's `{:#}`) does not say it twice.
+    #[error("cannot read experiment file {path}: {error}")]
     Io {
         /// The file.
         path: PathBuf,
         /// Why.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The file is not valid TOML or has an unknown or mistyped key.
     #[error("{path}:{line}: {message}")]
@@ -246,9 +248,9 @@ impl Experiment {
 
     /// Loads and validates a TOML experiment file.
     pub fn load(path: &Path) -> Result<Experiment, ExperimentError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ExperimentError::Io {
+        let text = std::fs::read_to_string(path).map_err(|error| ExperimentError::Io {
             path: path.to_path_buf(),
-            source,
+            error,
         })?;
         let mut exp = Experiment::parse(&text).map_err(|e| match e {
             ExperimentError::Parse { line, message, .. } => ExperimentError::Parse {
