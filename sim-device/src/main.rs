@@ -1,3 +1,159 @@
 //! `sim-device`: the emulated robot on a pseudo-terminal.
+//!
+//! Prints `pty: <path>` as its first line, then serves the lad protocol there until SIGTERM or
+//! SIGINT (exit 0), or with `--once` until the host hangs up.
 
-fn main() {}
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::os::fd::{AsFd, OwnedFd};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, ValueEnum};
+use lad_protocol::device::Dispatcher;
+use nix::sys::signal::{SigSet, Signal};
+use sim_device::pty::{self, Pty};
+use sim_device::{world, Noise, Sim, SimRobot, World};
+
+/// The emulated lad robot: Eq. 9 physics served over the lad protocol on a pseudo-terminal.
+#[derive(Parser, Debug)]
+#[command(name = "sim-device", version, about)]
+struct Args {
+    /// World file (TOML): geometry, obstacles, bounds, noise, start pose. Default: the
+    /// canonical robot in an empty, unbounded world.
+    #[arg(long, value_name = "FILE")]
+    world: Option<PathBuf>,
+    /// Seed of the noise generator.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Wheel noise, overriding the world file's.
+    #[arg(long, value_enum)]
+    noise: Option<NoiseArg>,
+    /// Simulated seconds per wall-clock second; 0 is the deterministic fast mode, in which a
+    /// motion completes (in simulated time) as soon as it is commanded.
+    #[arg(long, default_value_t = 1.0, value_name = "F", value_parser = parse_scale, allow_negative_numbers = true)]
+    time_scale: f64,
+    /// Append the true pose after every motion to FILE as JSON lines.
+    #[arg(long, value_name = "FILE")]
+    truth_log: Option<PathBuf>,
+    /// Also make a symlink to the pty at PATH (replacing a stale symlink).
+    #[arg(long, value_name = "PATH")]
+    link: Option<PathBuf>,
+    /// Exit when the host hangs up.
+    #[arg(long)]
+    once: bool,
+    /// What the device pretends to be.
+    #[arg(long, value_enum, default_value_t = Personality::Robot)]
+    personality: Personality,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum NoiseArg {
+    /// Exact physics: odometry from ticks is the truth.
+    None,
+    /// Seeded per-motion wheel slip and a systematic wheel-diameter mismatch.
+    Realistic,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Personality {
+    /// A robot speaking the lad protocol.
+    Robot,
+}
+
+fn parse_scale(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number (use e.g. 1, 10 or 0)"))?;
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("must be a finite number >= 0 (got {s})"))
+    }
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    match run(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // One line, no backtrace: the chain joined with ": ".
+            eprintln!("sim-device: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: Args) -> Result<()> {
+    // Block the stop signals before anything else (and before any thread exists), so they are
+    // only ever received by the waiter thread below and turn into an orderly exit.
+    let mut stop = SigSet::empty();
+    stop.add(Signal::SIGTERM);
+    stop.add(Signal::SIGINT);
+    stop.thread_block().context("cannot block SIGTERM/SIGINT")?;
+
+    let mut world = match &args.world {
+        Some(path) => world::load(path)?,
+        None => World::default(),
+    };
+    if let Some(n) = args.noise {
+        world.noise = match n {
+            NoiseArg::None => Noise::none(),
+            NoiseArg::Realistic => Noise::realistic(),
+        };
+    }
+    match args.personality {
+        Personality::Robot => {}
+    }
+
+    let mut robot = SimRobot::new(Sim::new(world, args.seed), args.time_scale);
+    if let Some(path) = &args.truth_log {
+        let f = File::create(path)
+            .with_context(|| format!("cannot create the truth log {}", path.display()))?;
+        robot = robot.with_truth_log(Box::new(BufWriter::new(f)));
+    }
+
+    let mut pty = Pty::open()?;
+    if let Some(link) = &args.link {
+        pty::make_link(link, pty.path())?;
+    }
+    {
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "pty: {}", pty.path().display())
+            .and_then(|()| out.flush())
+            .context("cannot write to stdout")?;
+    }
+
+    let (wake_rx, wake_tx) = nix::unistd::pipe().context("cannot create the wake-up pipe")?;
+    spawn_signal_waiter(stop, wake_tx)?;
+
+    let mut dispatcher = Dispatcher::new();
+    let end = pty::serve(
+        &mut pty,
+        &mut dispatcher,
+        &mut robot,
+        args.once,
+        Some(wake_rx.as_fd()),
+    );
+    if let Some(link) = &args.link {
+        pty::remove_link(link, pty.path());
+    }
+    end?;
+    Ok(())
+}
+
+/// Wait for SIGTERM/SIGINT on a thread (sigwait needs no handler, hence no unsafe) and wake the
+/// serve loop through the pipe.
+fn spawn_signal_waiter(stop: SigSet, wake_tx: OwnedFd) -> Result<()> {
+    std::thread::Builder::new()
+        .name("signals".into())
+        .spawn(move || {
+            if stop.wait().is_ok() {
+                // If the write fails the loop is gone already; nothing left to wake.
+                let _ = nix::unistd::write(&wake_tx, b"x");
+            }
+        })
+        .context("cannot start the signal thread")?;
+    Ok(())
+}

@@ -377,6 +377,8 @@ pub struct Sim {
     iso: Isometry2<f64>,
     ticks: (i32, i32),
     time_us: u64,
+    /// Simulated time at which the last motion ended.
+    ended_us: u64,
     activity: Activity,
     motion: Option<Motion>,
     cache: [Option<CachedMove>; CACHE_LEN],
@@ -410,6 +412,7 @@ impl Sim {
             iso: start.to_isometry(),
             ticks: (0, 0),
             time_us: 0,
+            ended_us: 0,
             activity: Activity::Idle,
             motion: None,
             cache: [None; CACHE_LEN],
@@ -425,6 +428,7 @@ impl Sim {
         self.iso = start.to_isometry();
         self.ticks = (0, 0);
         self.time_us = 0;
+        self.ended_us = 0;
         self.activity = Activity::Idle;
         self.motion = None;
         self.since_renorm = 0;
@@ -468,6 +472,12 @@ impl Sim {
     /// The simulated clock, µs.
     pub fn time_us(&self) -> u64 {
         self.time_us
+    }
+
+    /// Simulated time at which the last motion ended (completed, stalled or stopped), µs.
+    /// The clock itself may be later: a robot sitting still still counts time.
+    pub fn last_end_us(&self) -> u64 {
+        self.ended_us
     }
 
     /// What the motors are doing.
@@ -523,6 +533,7 @@ impl Sim {
                     self.ticks.1 = self.ticks.1.wrapping_add(trunc_ticks(right, tau));
                     let d = tau_to_us(tau, 1.0 / duration_us.max(1) as f64);
                     self.time_us = self.time_us.wrapping_add(d);
+                    self.ended_us = self.time_us;
                     self.activity = Activity::Stalled;
                     return MoveOutcome {
                         stalled: true,
@@ -540,6 +551,7 @@ impl Sim {
         self.ticks.0 = self.ticks.0.wrapping_add(left);
         self.ticks.1 = self.ticks.1.wrapping_add(right);
         self.time_us = self.time_us.wrapping_add(duration_us);
+        self.ended_us = self.time_us;
         self.activity = Activity::Idle;
         MoveOutcome {
             stalled: false,
@@ -667,10 +679,12 @@ impl Sim {
         );
         if stalled {
             self.time_us = m.start_us + tau_to_us(tau, m.tau_per_us);
+            self.ended_us = self.time_us;
             self.motion = None;
             self.activity = Activity::Stalled;
         } else if finished {
             self.time_us = m.start_us + tau_to_us(tau, m.tau_per_us);
+            self.ended_us = self.time_us;
             self.motion = None;
             self.activity = Activity::Idle;
         } else {
@@ -688,6 +702,7 @@ impl Sim {
         self.advance_to(now_us);
         // A motion still under way ends here; a stall that already happened stays reported.
         if self.motion.take().is_some() {
+            self.ended_us = self.time_us;
             self.activity = Activity::Idle;
         }
     }

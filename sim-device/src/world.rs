@@ -49,13 +49,14 @@ use crate::physics::{Geometry, Noise, Obstacle, Pose, World};
 #[derive(Debug, thiserror::Error)]
 pub enum WorldError {
     /// The file could not be read.
-    #[error("{file}: cannot read the world file: {source}")]
+    // The io error is part of the message rather than a `source`, so that printing the chain
+    // (anyhow's `{:#}`) does not say it twice.
+    #[error("{file}: cannot read the world file: {error}")]
     Io {
         /// The file as given.
         file: String,
         /// The underlying error.
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The file is not valid TOML or does not fit the schema (unknown key, wrong type).
     #[error("{file}: {message}")]
@@ -160,9 +161,9 @@ struct RawNoise {
 /// Read and validate a world file.
 pub fn load(path: &Path) -> Result<World, WorldError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| WorldError::Io {
+    let text = std::fs::read_to_string(path).map_err(|error| WorldError::Io {
         file: file.clone(),
-        source,
+        error,
     })?;
     parse(&text, &file)
 }

@@ -1,0 +1,256 @@
+//! [`SimRobot`]: the physics behind the protocol's [`Robot`] trait, with a time scale and a
+//! truth log.
+//!
+//! Two clocks meet here. The dispatcher's clock (`now_us` in every trait call) is wall-clock µs
+//! since the device started: the watchdog needs real time even when the physics does not.
+//! The simulated clock is the [`Sim`]'s, reported in `Sample::time_us`:
+//!
+//! - scale `s > 0`: simulated µs = wall µs × `s` (1 = real time), and moves run for their
+//!   duration in simulated time;
+//! - scale 0 (deterministic fast mode): a `Move` completes in simulated time the moment it is
+//!   commanded, so its reply goes out at once. Constant speeds (`SetSpeed`) have no end to jump
+//!   to, so they run at wall-clock rate from the simulated time they start at.
+
+use std::io::Write;
+
+use lad_protocol::robot::{Activity, Robot, Sample};
+use lad_protocol::{Capabilities, DeviceInfo, DeviceKind, Name, PROTOCOL_VERSION};
+use serde::Serialize;
+
+use crate::physics::Sim;
+
+/// One line of the truth log: the true pose when a motion ended.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TruthLine {
+    /// Simulated time, µs.
+    pub t_us: u64,
+    /// True x, cm.
+    pub x: f64,
+    /// True y, cm.
+    pub y: f64,
+    /// True heading, rad, in (−π, π].
+    pub theta: f64,
+    /// Cumulative left encoder ticks since the device started (sessions do not reset them).
+    pub left: i32,
+    /// Cumulative right encoder ticks since the device started.
+    pub right: i32,
+    /// The motion ended at contact.
+    pub stalled: bool,
+}
+
+/// The emulated robot as the protocol dispatcher sees it.
+pub struct SimRobot {
+    sim: Sim,
+    scale: f64,
+    truth: Option<Box<dyn Write + Send>>,
+    truth_error: Option<std::io::Error>,
+    /// Fast mode, constant speeds: (wall µs, simulated µs) when they started.
+    speed_anchor: Option<(u64, u64)>,
+}
+
+impl core::fmt::Debug for SimRobot {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("SimRobot")
+            .field("sim", &self.sim)
+            .field("scale", &self.scale)
+            .field("truth_log", &self.truth.is_some())
+            .finish_non_exhaustive()
+    }
+}
+
+impl SimRobot {
+    /// Wrap a simulation. `time_scale` 0 is fast mode, otherwise simulated time runs that many
+    /// times faster than the wall clock; negative or non-finite scales are treated as 1.
+    pub fn new(sim: Sim, time_scale: f64) -> SimRobot {
+        let scale = if time_scale.is_finite() && time_scale >= 0.0 {
+            time_scale
+        } else {
+            1.0
+        };
+        SimRobot {
+            sim,
+            scale,
+            truth: None,
+            truth_error: None,
+            speed_anchor: None,
+        }
+    }
+
+    /// Write a [`TruthLine`] (JSON, one per line, flushed) every time a motion ends.
+    pub fn with_truth_log(mut self, log: Box<dyn Write + Send>) -> SimRobot {
+        self.truth = Some(log);
+        self
+    }
+
+    /// The simulation (true pose, ticks, simulated time).
+    pub fn sim(&self) -> &Sim {
+        &self.sim
+    }
+
+    /// The first truth-log write error, if any (logging stops after it). The device keeps
+    /// serving; the binary decides whether that is fatal.
+    pub fn take_truth_error(&mut self) -> Option<std::io::Error> {
+        self.truth_error.take()
+    }
+
+    fn fast(&self) -> bool {
+        self.scale == 0.0
+    }
+
+    /// Simulated time at wall time `wall_us`.
+    fn sim_now(&self, wall_us: u64) -> u64 {
+        if self.fast() {
+            match self.speed_anchor {
+                Some((w, s)) => s + wall_us.saturating_sub(w),
+                None => self.sim.time_us(),
+            }
+        } else {
+            // `as` saturates: no overflow panic for any scale.
+            (wall_us as f64 * self.scale) as u64
+        }
+    }
+
+    /// Bring the physics up to wall time `wall_us`, logging a motion that ends on the way.
+    fn advance(&mut self, wall_us: u64) {
+        let was_moving = self.sim.activity() == Activity::Moving;
+        let t = self.sim_now(wall_us);
+        self.sim.advance_to(t);
+        if self.sim.activity() != Activity::Moving {
+            self.speed_anchor = None;
+            if was_moving {
+                self.log_truth();
+            }
+        }
+    }
+
+    /// End whatever motion is under way now (pre-empted or stopped) and log it.
+    fn halt(&mut self, wall_us: u64) {
+        self.advance(wall_us);
+        if self.sim.activity() == Activity::Moving {
+            let t = self.sim_now(wall_us);
+            self.sim.stop(t);
+            self.speed_anchor = None;
+            self.log_truth();
+        }
+    }
+
+    fn log_truth(&mut self) {
+        let Some(w) = self.truth.as_mut() else {
+            return;
+        };
+        let p = self.sim.pose();
+        let (left, right) = self.sim.ticks();
+        let line = TruthLine {
+            t_us: self.sim.last_end_us(),
+            x: p.x,
+            y: p.y,
+            theta: p.theta,
+            left,
+            right,
+            stalled: self.sim.activity() == Activity::Stalled,
+        };
+        let res = serde_json::to_writer(&mut *w, &line)
+            .map_err(std::io::Error::from)
+            .and_then(|()| w.write_all(b"\n"))
+            .and_then(|()| w.flush());
+        if let Err(e) = res {
+            self.truth = None;
+            self.truth_error = Some(e);
+        }
+    }
+}
+
+/// A protocol name, truncated to what fits (never fails).
+fn name(s: &str) -> Name {
+    let mut n = Name::new();
+    for c in s.chars() {
+        if n.push(c).is_err() {
+            break;
+        }
+    }
+    n
+}
+
+/// cm to whole µm, saturating (the geometry is validated, but the wire type is u32).
+fn um(cm: f64) -> u32 {
+    (cm * 10_000.0).round() as u32
+}
+
+impl Robot for SimRobot {
+    fn info(&mut self) -> DeviceInfo {
+        let g = self.sim.world().geometry;
+        DeviceInfo {
+            version: PROTOCOL_VERSION,
+            kind: DeviceKind::Emulator,
+            name: name("sim-device"),
+            firmware: name(env!("CARGO_PKG_VERSION")),
+            ticks_per_rev: g.ticks_per_rev,
+            wheel_radius_um: Some(um(g.wheel_radius_cm)),
+            axle_track_um: Some(um(g.axle_track_cm)),
+            max_speed: g.max_speed,
+            capabilities: Capabilities(
+                Capabilities::MOVE | Capabilities::SET_SPEED | Capabilities::STALL_DETECT,
+            ),
+            battery_mv: None,
+        }
+    }
+
+    fn start_move(&mut self, left: i32, right: i32, speed: u16, now_us: u64) {
+        self.halt(now_us);
+        if self.fast() {
+            self.sim.run_move(left, right, speed);
+            if left != 0 || right != 0 {
+                self.log_truth();
+            }
+        } else {
+            let t = self.sim_now(now_us);
+            self.sim.start_move(left, right, speed, t);
+            // A move that cannot start (already in contact) has ended already.
+            if self.sim.activity() != Activity::Moving && (left != 0 || right != 0) {
+                self.log_truth();
+            }
+        }
+    }
+
+    fn set_speed(&mut self, left: i16, right: i16, now_us: u64) {
+        self.halt(now_us);
+        let t = self.sim_now(now_us);
+        if self.fast() {
+            self.speed_anchor = Some((now_us, t));
+        }
+        self.sim.set_speed(left, right, t);
+        if self.sim.activity() != Activity::Moving {
+            self.speed_anchor = None;
+        }
+    }
+
+    fn stop(&mut self, now_us: u64) {
+        self.halt(now_us);
+    }
+
+    fn sample(&mut self, now_us: u64) -> Sample {
+        self.advance(now_us);
+        let (left, right) = self.sim.ticks();
+        Sample {
+            left,
+            right,
+            time_us: self.sim.time_us(),
+            activity: self.sim.activity(),
+        }
+    }
+
+    fn max_speed(&self) -> u16 {
+        self.sim.world().geometry.max_speed
+    }
+
+    fn next_event_us(&self) -> Option<u64> {
+        if self.fast() {
+            // Moves finish when commanded; constant speeds have no planned end.
+            return None;
+        }
+        let end = self.sim.motion_end_us()?;
+        // Back to wall time, rounded up so the dispatcher never polls before the end.
+        // One µs of slack absorbs float rounding in the scale.
+        Some((end as f64 / self.scale).ceil() as u64 + 1)
+    }
+}
