@@ -179,6 +179,9 @@ impl Emulator {
             cmd.arg("--truth-log").arg(t);
         }
         cmd.args(&opts.extra_args);
+        // Its own process group: a Ctrl-C at the terminal reaches lad, which stops the motors
+        // through the protocol and then ends the emulator, instead of both dying at once.
+        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
         cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
         let mut child = cmd.spawn().map_err(|e| RobotError::EmulatorStart(format!("{}: {e}", bin.display())))?;
         let stdout = child.stdout.take().ok_or_else(|| RobotError::EmulatorStart("no stdout".into()))?;

@@ -1,0 +1,6 @@
+//! One module per subcommand.
+
+pub mod batch;
+pub mod conformance;
+pub mod paper;
+pub mod run;

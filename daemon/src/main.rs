@@ -1,0 +1,43 @@
+//! `lad`: the command-line front end. One file per subcommand under `cmd/`.
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+
+/// A learning automaton driving a LEGO robot, real or emulated.
+#[derive(Parser)]
+#[command(name = "lad", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Drive a robot (real or emulated) with the learning automaton, live.
+    Run(cmd::run::Args),
+    /// Run the protocol's conformance checks against a device.
+    Conformance(cmd::conformance::Args),
+    /// Simulate many episodes in-process (no pty) and summarise them.
+    Batch(cmd::batch::Args),
+    /// Run all five experiments and write the paper comparison with pictures.
+    Paper(cmd::paper::Args),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Run(args) => cmd::run::run(args),
+        Command::Conformance(args) => cmd::conformance::run(args),
+        Command::Batch(args) => cmd::batch::run(args),
+        Command::Paper(args) => cmd::paper::run(args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(err) => {
+            // One line, the whole context chain, no backtrace: the user needs the cause and a fix.
+            eprintln!("lad: error: {err:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
