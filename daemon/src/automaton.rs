@@ -48,15 +48,25 @@ pub enum Scheme {
         b: f64,
     },
     /// S-model (β ∈ [0, 1]), Eqs. 7–8: the chosen action gains a(1 − β)(1 − p_i).
+    ///
+    /// Eqs. 7–8 have no penalty term (an S-model reward-inaction scheme). Beyond the paper, an
+    /// optional `b` adds the S-model L_RP penalty of Narendra & Thathachar: p_i also loses
+    /// bβ p_i and every p_j gains bβ(1/(r − 1) − p_j). `b = 0` (the default) is Eqs. 7–8.
     S {
         /// Learning parameter a ∈ [0, 1].
         a: f64,
+        /// Penalty parameter b ∈ [0, 1] (default 0: the paper's Eqs. 7–8).
+        #[serde(default)]
+        b: f64,
     },
     /// Q-model: β is first rounded to the nearest of `levels` equally spaced values in [0, 1]
     /// (0, 1/(levels−1), …, 1), then the S-model update applies.
     Q {
         /// Learning parameter a ∈ [0, 1].
         a: f64,
+        /// Penalty parameter b ∈ [0, 1], as for the S-model (default 0).
+        #[serde(default)]
+        b: f64,
         /// The number of response levels, at least 2.
         levels: u32,
     },
@@ -137,9 +147,13 @@ impl Scheme {
                 unit("scheme.a", a)?;
                 unit("scheme.b", b)
             }
-            Scheme::S { a } => unit("scheme.a", a),
-            Scheme::Q { a, levels } => {
+            Scheme::S { a, b } => {
                 unit("scheme.a", a)?;
+                unit("scheme.b", b)
+            }
+            Scheme::Q { a, b, levels } => {
+                unit("scheme.a", a)?;
+                unit("scheme.b", b)?;
                 if levels < 2 {
                     return Err(SchemeError {
                         key: "scheme.levels",
@@ -249,12 +263,16 @@ pub fn update_p(p: &mut Probabilities, i: usize, favourable: bool, a: f64, b: f6
     renormalise_into(p, i);
 }
 
-/// S-model update in place, Eqs. 7–8: p_i ← p_i + a(1 − β)(1 − p_i); p_j ← p_j − a(1 − β)p_j.
+/// S-model update in place, Eqs. 7–8: p_i ← p_i + a(1 − β)(1 − p_i); p_j ← p_j − a(1 − β)p_j;
+/// plus, when b > 0, the L_RP penalty −bβ p_i and +bβ(1/(r − 1) − p_j).
 #[inline(always)]
-pub fn update_s(p: &mut Probabilities, i: usize, beta: f64, a: f64) {
+pub fn update_s(p: &mut Probabilities, i: usize, beta: f64, a: f64, b: f64) {
     let g = a * (1.0 - beta);
+    let h = b * beta;
+    let share = h / (ACTIONS - 1) as f64;
+    // g + h ≤ max(a, b) ≤ 1, so every p_j stays ≥ 0.
     for pj in p.iter_mut() {
-        *pj -= g * *pj;
+        *pj = share + (1.0 - g - h) * *pj;
     }
     renormalise_into(p, i);
 }
@@ -313,7 +331,7 @@ impl Automaton {
     pub fn current_rates(&self) -> (f64, f64) {
         match self.scheme {
             Scheme::P { a, b } => (a, b),
-            Scheme::S { a } | Scheme::Q { a, .. } => (a, 0.0),
+            Scheme::S { a, b } | Scheme::Q { a, b, .. } => (a, b),
             Scheme::Pursuit { .. } => (0.0, 0.0),
             Scheme::Adaptive {
                 a_min,
@@ -348,11 +366,11 @@ impl Automaton {
         let favourable = beta < 0.5;
         match self.scheme {
             Scheme::P { a, b } => update_p(&mut self.p, i, favourable, a, b),
-            Scheme::S { a } => update_s(&mut self.p, i, beta.clamp(0.0, 1.0), a),
-            Scheme::Q { a, levels } => {
+            Scheme::S { a, b } => update_s(&mut self.p, i, beta.clamp(0.0, 1.0), a, b),
+            Scheme::Q { a, b, levels } => {
                 let steps = f64::from(levels.max(2) - 1);
                 let q = (beta.clamp(0.0, 1.0) * steps).round() / steps;
-                update_s(&mut self.p, i, q, a)
+                update_s(&mut self.p, i, q, a, b)
             }
             Scheme::Pursuit {
                 resolution,
@@ -435,21 +453,38 @@ mod tests {
     fn s_model_by_hand() {
         // a = 0.8, β = 0.25: g = 0.6. p_1 = 0.1 + 0.6·0.9 = 0.64; p_j = 0.4·p_j.
         let mut p = [0.5, 0.1, 0.1, 0.1, 0.1, 0.1];
-        update_s(&mut p, 1, 0.25, 0.8);
+        update_s(&mut p, 1, 0.25, 0.8, 0.0);
         assert_close(&p, &[0.2, 0.64, 0.04, 0.04, 0.04, 0.04]);
         // β = 1 changes nothing.
         let before = p;
-        update_s(&mut p, 4, 1.0, 0.8);
+        update_s(&mut p, 4, 1.0, 0.8, 0.0);
         assert_close(&p, &before);
+    }
+
+    #[test]
+    fn s_model_with_penalty_by_hand() {
+        // a = 0.8, b = 0.4, β = 0.25: g = 0.6, h = 0.1. From p = [0.5, 0.1 × 5], action 1:
+        // p_1 = 0.1 + 0.6·0.9 − 0.1·0.1 = 0.63; p_0 = 0.5 − 0.6·0.5 + 0.1(0.2 − 0.5) = 0.17;
+        // p_j = 0.1 − 0.06 + 0.1(0.2 − 0.1) = 0.05.
+        let mut p = [0.5, 0.1, 0.1, 0.1, 0.1, 0.1];
+        update_s(&mut p, 1, 0.25, 0.8, 0.4);
+        assert_close(&p, &[0.17, 0.63, 0.05, 0.05, 0.05, 0.05]);
     }
 
     #[test]
     fn q_model_rounds_to_levels() {
         // 3 levels {0, ½, 1}: β = 0.3 → ½, so it equals the S-model with β = ½.
-        let mut q = Automaton::new(Scheme::Q { a: 0.4, levels: 3 }, 1);
+        let mut q = Automaton::new(
+            Scheme::Q {
+                a: 0.4,
+                b: 0.1,
+                levels: 3,
+            },
+            1,
+        );
         q.update(0, 0.3);
         let mut s = UNIFORM;
-        update_s(&mut s, 0, 0.5, 0.4);
+        update_s(&mut s, 0, 0.5, 0.4, 0.1);
         assert_close(q.probabilities(), &s);
     }
 
@@ -620,8 +655,12 @@ mod tests {
     fn scheme_strategy() -> impl Strategy<Value = Scheme> {
         prop_oneof![
             (0.0..=1.0f64, 0.0..=1.0f64).prop_map(|(a, b)| Scheme::P { a, b }),
-            (0.0..=1.0f64).prop_map(|a| Scheme::S { a }),
-            (0.0..=1.0f64, 2u32..20).prop_map(|(a, levels)| Scheme::Q { a, levels }),
+            (0.0..=1.0f64, 0.0..=1.0f64).prop_map(|(a, b)| Scheme::S { a, b }),
+            (0.0..=1.0f64, 0.0..=1.0f64, 2u32..20).prop_map(|(a, b, levels)| Scheme::Q {
+                a,
+                b,
+                levels
+            }),
             (1u32..50, 0.01..=1.0f64, any::<bool>()).prop_map(|(resolution, lambda, ri)| {
                 Scheme::Pursuit {
                     resolution,
@@ -673,7 +712,14 @@ mod tests {
         assert_eq!(err.key, "scheme.a");
         assert!(err.to_string().contains("[0, 1]"));
         assert_eq!(
-            Scheme::Q { a: 0.5, levels: 1 }.validate().unwrap_err().key,
+            Scheme::Q {
+                a: 0.5,
+                b: 0.0,
+                levels: 1
+            }
+            .validate()
+            .unwrap_err()
+            .key,
             "scheme.levels"
         );
     }

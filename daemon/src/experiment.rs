@@ -165,6 +165,14 @@ pub enum ExperimentError {
         /// The parser's message, on one line.
         message: String,
     },
+    /// An error in a named file (wraps [`ExperimentError::Invalid`]).
+    #[error("{path}: {inner}")]
+    InFile {
+        /// The file.
+        path: PathBuf,
+        /// The problem.
+        inner: Box<ExperimentError>,
+    },
     /// A value is out of range.
     #[error("experiment key `{key}`: {message}")]
     Invalid {
@@ -199,7 +207,7 @@ impl Experiment {
             2 => ("2: reward-only L_RI a = 0.7", Scheme::P { a: 0.7, b: 0.0 }),
             3 => ("3: penalty-only b = 0.7", Scheme::P { a: 0.0, b: 0.7 }),
             4 => ("4: L_RP with two obstacles", Scheme::P { a: 0.7, b: 0.7 }),
-            5 => ("5: S-model a = 0.7", Scheme::S { a: 0.7 }),
+            5 => ("5: S-model a = 0.7", Scheme::S { a: 0.7, b: 0.0 }),
             _ => return Err(ExperimentError::UnknownPreset(n.to_string())),
         };
         let obstacles = if n == 4 {
@@ -258,7 +266,10 @@ impl Experiment {
                 line,
                 message,
             },
-            other => other,
+            other => ExperimentError::InFile {
+                path: path.to_path_buf(),
+                inner: Box::new(other),
+            },
         })?;
         // A world path is relative to the experiment file, so files can travel together.
         if let (Some(w), Some(dir)) = (&exp.world, path.parent()) {
@@ -699,7 +710,10 @@ mod tests {
             Experiment::preset(3).unwrap().scheme,
             Scheme::P { a: 0.0, b: 0.7 }
         );
-        assert_eq!(Experiment::preset(5).unwrap().scheme, Scheme::S { a: 0.7 });
+        assert_eq!(
+            Experiment::preset(5).unwrap().scheme,
+            Scheme::S { a: 0.7, b: 0.0 }
+        );
         // Table 1 (right, left): action 2 "right-forward" drives only the left wheel.
         let a = table1(45, 360);
         assert_eq!(
@@ -812,7 +826,8 @@ min_distance = 40
             err("[scheme]\nkind = \"x\"").contains("kind")
                 || err("[scheme]\nkind = \"x\"").contains("variant")
         );
-        assert!(err("[scheme]\nkind = \"s\"\na = 0.5\nb = 0.2").contains('b'));
+        let e = err("[scheme]\nkind = \"s\"\na = 0.5\nc = 0.2");
+        assert!(e.contains("unknown field `c`"), "{e}");
         assert!(err("[actions]\ntable = [[1, 1]]").contains("`actions.table`"));
         assert!(err("[goal]\nfixed = [0.5, 0]").contains("`goal.fixed`"));
         assert!(err("stall_limit = 0").contains("`stall_limit`"));

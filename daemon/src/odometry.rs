@@ -252,7 +252,7 @@ mod tests {
                 "{l},{r}"
             );
             let dth = (got.theta - th).rem_euclid(std::f64::consts::TAU);
-            assert!(dth < 1e-9 || dth > std::f64::consts::TAU - 1e-9);
+            assert!(!(1e-9..=std::f64::consts::TAU - 1e-9).contains(&dth));
         }
     }
 

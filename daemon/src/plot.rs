@@ -79,14 +79,13 @@ fn nice_step(span: f64, target: f64) -> f64 {
 /// Number formatting for tick labels: no trailing zeros, no "-0".
 fn label(v: f64) -> String {
     let s = format!("{v:.3}");
-    // "-0.000" would print as "-0".
-    let s = if s.trim_start_matches('-').trim_end_matches('0') == "0." {
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    // "-0.000" would otherwise print as "-0".
+    if s == "-0" || s.is_empty() {
         "0".to_string()
     } else {
-        s
-    };
-    let s = s.trim_end_matches('0').trim_end_matches('.');
-    s.to_string()
+        s.to_string()
+    }
 }
 
 fn escape(s: &str) -> String {
@@ -363,6 +362,13 @@ pub fn probabilities_svg(title: &str, probabilities: &[Probabilities]) -> String
             &format!(r#"stroke="{colour}" stroke-width="1.2""#),
         );
     }
+    let _ = writeln!(
+        out,
+        r##"<rect x="{:.1}" y="{:.1}" width="146" height="{:.1}" fill="#fff" fill-opacity="0.85"/>"##,
+        W - RIGHT - 154.0,
+        TOP + 4.0,
+        16.0 * ACTIONS as f64 + 6.0
+    );
     for (i, name) in ACTION_NAMES.iter().enumerate() {
         let y = TOP + 16.0 + 16.0 * i as f64;
         let x = W - RIGHT - 150.0;
@@ -494,5 +500,8 @@ mod tests {
         assert_eq!(nice_step(5000.0, 8.0), 500.0);
         assert_eq!(label(-0.0000001), "0");
         assert_eq!(label(2.5), "2.5");
+        assert_eq!(label(0.0), "0");
+        assert_eq!(label(10.0), "10");
+        assert_eq!(label(-20.0), "-20");
     }
 }

@@ -1,0 +1,250 @@
+//! `lad paper`: the paper's experiments (and the S-model fifth) side by side, with pictures
+//! like its Figures 6–9 and the comparison it only gives in words.
+
+use super::batch::{
+    default_threads, prepare_dir, run_with_progress, write, write_outputs, DEFAULT_SEED,
+};
+use anyhow::Context;
+use lad::automaton::Scheme;
+use lad::batch::{trace_episode, BatchRun, Summary};
+use lad::engine::Outcome;
+use lad::experiment::{Experiment, PRESETS};
+use lad::plot::{self, Trajectory};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Arguments of `lad paper`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Episodes per experiment.
+    #[arg(long, default_value_t = 1000)]
+    pub episodes: u32,
+    /// Output directory (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Seed of every experiment's run.
+    #[arg(long, default_value_t = DEFAULT_SEED)]
+    pub seed: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+struct Row {
+    exp: Experiment,
+    summary: Summary,
+    representative: u32,
+}
+
+/// The episode whose step count is closest to the median of the reached episodes (the first
+/// such, for determinism); episode 0 if none reached the goal.
+fn representative(run: &BatchRun, summary: &Summary) -> u32 {
+    let target = summary.steps_reached.median;
+    run.results
+        .iter()
+        .filter(|r| r.outcome == Outcome::Reached)
+        .min_by(|a, b| {
+            (f64::from(a.steps) - target)
+                .abs()
+                .total_cmp(&(f64::from(b.steps) - target).abs())
+        })
+        .map_or(0, |r| r.episode)
+}
+
+/// Runs all five experiments and writes `paper.md` and the pictures.
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    if args.episodes == 0 {
+        anyhow::bail!("--episodes 0: use at least 1 episode per experiment");
+    }
+    let threads = args.threads.unwrap_or_else(default_threads).max(1);
+    prepare_dir(&args.out)?;
+    let mut rows = Vec::new();
+    for n in 1..=PRESETS {
+        let exp = Experiment::preset(n)?;
+        let dir = args.out.join(format!("exp{n}"));
+        prepare_dir(&dir)?;
+        let (run, summary) = run_with_progress(&exp, args.seed, args.episodes, threads)?;
+        write_outputs(&dir, &exp, args.seed, &run, &summary)?;
+        let rep = representative(&run, &summary);
+        let trace = trace_episode(&exp, args.seed, rep)?;
+        let path: Vec<[f64; 2]> = trace.records.iter().map(|r| [r.pose.x, r.pose.y]).collect();
+        let truth: Vec<[f64; 2]> = trace.truth.iter().map(|p| [p.x, p.y]).collect();
+        let title = format!(
+            "experiment {}: episode {rep}, {} steps ({:?})",
+            exp.name, trace.result.steps, trace.result.outcome
+        );
+        let svg = plot::trajectory_svg(&Trajectory {
+            title: &title,
+            start: exp.start,
+            path: &path,
+            true_path: Some(&truth),
+            goal: trace.episode.setup.goal,
+            tolerance: exp.tolerance,
+            obstacles: &trace.episode.obstacles,
+            robot_radius: exp.robot_radius,
+        });
+        write(&args.out, &format!("trajectory{n}.svg"), svg)?;
+        let probs: Vec<_> = trace.records.iter().map(|r| r.probabilities).collect();
+        let ptitle = format!(
+            "experiment {}: action probabilities, episode {rep}",
+            exp.name
+        );
+        write(
+            &args.out,
+            &format!("probabilities{n}.svg"),
+            plot::probabilities_svg(&ptitle, &probs),
+        )?;
+        eprintln!(
+            "lad paper: experiment {n}: {}/{} reached, median steps {:.0}",
+            summary.reached, summary.episodes, summary.steps_reached.median
+        );
+        rows.push(Row {
+            exp,
+            summary,
+            representative: rep,
+        });
+    }
+    // Experiment 5 follows Eqs. 7–8, which have no penalty term; the S-model L_RP variant shows
+    // whether that, rather than the continuous response, is what holds it back.
+    let mut s_lrp = Experiment::preset(5)?;
+    s_lrp.name = "5b: S-model L_RP a = b = 0.7".to_string();
+    s_lrp.scheme = Scheme::S { a: 0.7, b: 0.7 };
+    let (_, s_lrp_summary) = run_with_progress(&s_lrp, args.seed, args.episodes, threads)?;
+    let md = paper_md(&rows, &s_lrp_summary, args.seed, args.episodes);
+    write(&args.out, "paper.md", md).context("writing the report")?;
+    eprintln!("lad paper: wrote {}", args.out.join("paper.md").display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn verdict(holds: bool) -> &'static str {
+    if holds {
+        "**holds**"
+    } else {
+        "**does not hold**"
+    }
+}
+
+fn paper_md(rows: &[Row], s_lrp: &Summary, seed: u64, episodes: u32) -> String {
+    let mut md = String::new();
+    let _ = writeln!(md, "# The paper's experiments, reproduced by `lad paper`\n");
+    let _ = writeln!(
+        md,
+        "lad {}, seed {seed}, {episodes} episodes per experiment, canonical set-up (brief §3): start (0, 0) facing +y, \
+         goal uniform in [−60, 60]² cm at least 10 cm away (36 cm for experiment 4), reached at ≤ 2 cm, give up after \
+         5000 actions, noise off. Response: favourable iff the distance decreased (erratum E1).\n",
+        env!("CARGO_PKG_VERSION")
+    );
+    let _ = writeln!(
+        md,
+        "| experiment | scheme | success | steps mean (all) | steps mean (reached) | median (reached) | p90 (reached) | gave up | stalled |"
+    );
+    let _ = writeln!(
+        md,
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    );
+    for r in rows {
+        let s = &r.summary;
+        let _ = writeln!(
+            md,
+            "| {} | `{:?}` | {:.1} % | {:.0} | {:.0} | {:.0} | {:.0} | {} | {} |",
+            r.exp.name,
+            r.exp.scheme,
+            100.0 * s.success_rate,
+            s.steps.mean,
+            s.steps_reached.mean,
+            s.steps_reached.median,
+            s.steps_reached.p90,
+            s.gave_up,
+            s.stalled
+        );
+    }
+    let _ = writeln!(md, "\nSteps (reached) count only the episodes that reached the goal; \"all\" counts a give-up as 5000.\n");
+    let get = |n: u8| rows.iter().find(|r| r.exp.base == n).map(|r| &r.summary);
+    if let (Some(e1), Some(e2), Some(e3), Some(e4)) = (get(1), get(2), get(3), get(4)) {
+        let _ = writeln!(md, "## The paper's qualitative claims\n");
+        let fastest = rows
+            .iter()
+            .all(|r| r.exp.base == 1 || r.summary.steps.mean >= e1.steps.mean);
+        let _ = writeln!(
+            md,
+            "1. *Experiment 1 (L_RP) reaches the goal nearly always, and fastest*: {} — {:.1} % reached, mean {:.0} steps \
+             over all episodes{}.",
+            verdict(e1.success_rate >= 0.95 && fastest),
+            100.0 * e1.success_rate,
+            e1.steps.mean,
+            if fastest { ", the lowest of all five" } else { ", but another experiment is faster on average" }
+        );
+        let ratio = e3.steps_reached.median / e1.steps_reached.median.max(1.0);
+        let _ = writeln!(
+            md,
+            "2. *Experiment 3 (penalty only) reaches the goal but needs several times more actions*: {} — {:.1} % reached, \
+             median {:.0} steps when reached, {ratio:.1}× experiment 1's median.",
+            verdict(e3.success_rate >= 0.8 && ratio >= 2.0),
+            100.0 * e3.success_rate,
+            e3.steps_reached.median
+        );
+        let _ = writeln!(
+            md,
+            "3. *Experiment 2 (reward only, L_RI) mostly never arrives, since it locks onto one action*: {} — {:.1} % reached; \
+             {} of {} episodes used all 5000 actions.",
+            verdict(e2.success_rate < 0.5),
+            100.0 * e2.success_rate,
+            e2.gave_up,
+            e2.episodes
+        );
+        let _ = writeln!(
+            md,
+            "4. *Obstacles (experiment 4) cost more actions than experiment 1*: {} — mean {:.0} vs {:.0} steps over all episodes, \
+             median {:.0} vs {:.0} when reached ({:.1} % reached; goals are also farther away, ≥ 36 cm).",
+            verdict(e4.steps.mean > e1.steps.mean),
+            e4.steps.mean,
+            e1.steps.mean,
+            e4.steps_reached.median,
+            e1.steps_reached.median,
+            100.0 * e4.success_rate
+        );
+        if let Some(e5) = get(5) {
+            let _ = writeln!(
+                md,
+                "\nBeyond the paper, experiment 5 (S-model, β = clamp(0.5 + Δd/(2Δmax), 0, 1)): {:.1} % reached, mean {:.0} \
+                 steps over all episodes, median {:.0} when reached.",
+                100.0 * e5.success_rate,
+                e5.steps.mean,
+                e5.steps_reached.median
+            );
+            let _ = writeln!(
+                md,
+                "Eqs. 7–8 contain no penalty term: every response below 1 rewards the chosen action, so with a = 0.7 the S-model \
+                 behaves like the reward-only L_RI of experiment 2{}. Adding the S-model L_RP penalty (`[scheme] kind = \"s\", \
+                 a = 0.7, b = 0.7`, beyond the paper) gives {:.1} % reached, mean {:.0} steps over all episodes, median {:.0} \
+                 when reached.",
+                if e5.success_rate < 0.5 { " and mostly locks onto one action" } else { "" },
+                100.0 * s_lrp.success_rate,
+                s_lrp.steps.mean,
+                s_lrp.steps_reached.median
+            );
+        }
+    }
+    let _ = writeln!(md, "\n## Pictures\n");
+    let _ = writeln!(
+        md,
+        "One representative episode per experiment (the reached episode whose step count is closest to the median): \
+         the odometry path (solid) over the true path from the physics (dashed; identical with noise off, except \
+         for sub-tick contact positions), start, goal with its tolerance circle, obstacles.\n"
+    );
+    for r in rows {
+        let n = r.exp.base;
+        let _ = writeln!(
+            md,
+            "- Experiment {}, episode {}: [trajectory{n}.svg](trajectory{n}.svg), [probabilities{n}.svg](probabilities{n}.svg), \
+             [histogram](exp{n}/histogram.svg), [summary](exp{n}/summary.json)",
+            r.exp.name, r.representative
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\n![experiment 1](trajectory1.svg) ![experiment 4](trajectory4.svg)"
+    );
+    md
+}
