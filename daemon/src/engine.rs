@@ -306,3 +306,143 @@ fn dist(goal: [f64; 2], x: f64, y: f64) -> f64 {
     let dy = goal[1] - y;
     (dx * dx + dy * dy).sqrt()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiment::Experiment;
+
+    fn setup(goal: [f64; 2]) -> EpisodeSetup {
+        EpisodeSetup {
+            episode: 3,
+            start: Pose::default(),
+            goal,
+            automaton_seed: 9,
+        }
+    }
+
+    /// Feeds the engine ideal kinematics: the wheels turn exactly as commanded.
+    fn drive(engine: &mut Engine, first: Motion, max: usize) -> Vec<Step> {
+        let mut ticks = (0, 0);
+        let mut m = first;
+        let mut out = Vec::new();
+        for _ in 0..max {
+            ticks = (ticks.0 + m.left, ticks.1 + m.right);
+            let step = engine.on_motion_done(ticks, false);
+            out.push(step);
+            match step.next {
+                Next::Move(next) => m = next,
+                Next::Done(_) => break,
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn favourable_iff_distance_decreased_erratum_e1() {
+        let config = Experiment::preset(1).unwrap().engine_config();
+        // Goal straight ahead: forward (action 1) brings the robot closer, backward (4) not.
+        let mut e = Engine::new(&config, &setup([0.0, 50.0]));
+        let _ = e.start((0, 0));
+        e.action = 0;
+        let s = e.on_motion_done((45, 45), false);
+        assert_eq!((s.record.action, s.record.response), (1, 0.0));
+        assert!(
+            s.record.probabilities[0] > 0.5,
+            "rewarded: {:?}",
+            s.record.probabilities
+        );
+        e.action = 3;
+        let s = e.on_motion_done((0, 0), false);
+        assert_eq!((s.record.action, s.record.response), (4, 1.0));
+        // A motion that leaves the distance unchanged (no ticks) is not favourable.
+        e.action = 0;
+        assert_eq!(e.on_motion_done((0, 0), false).record.response, 1.0);
+    }
+
+    #[test]
+    fn s_model_response_is_scaled_by_the_forward_step() {
+        let config = Experiment::preset(5).unwrap().engine_config();
+        let step = config.delta_max;
+        let mut e = Engine::new(&config, &setup([0.0, 50.0]));
+        let _ = e.start((0, 0));
+        e.action = 0;
+        // Straight at the goal: Δd = −Δmax → β = 0.
+        assert!(e.on_motion_done((45, 45), false).record.response.abs() < 1e-12);
+        // Straight away: β = 1.
+        e.action = 3;
+        assert!((e.on_motion_done((0, 0), false).record.response - 1.0).abs() < 1e-12);
+        // Spin on the spot: Δd = 0 → β = ½.
+        e.action = 1;
+        let r = e.on_motion_done((-20, 20), false).record;
+        assert!((r.response - 0.5).abs() < 1e-12, "{r:?}");
+        assert!((r.distance - 50.0).abs() < 1e-9 && step > 2.0);
+    }
+
+    #[test]
+    fn episode_reaches_a_goal_and_records_every_step() {
+        let config = Experiment::preset(1).unwrap().engine_config();
+        let mut e = Engine::new(&config, &setup([10.0, 25.0]));
+        let first = e.start((0, 0));
+        let steps = drive(&mut e, first, 10_000);
+        let last = steps.last().unwrap();
+        assert_eq!(last.next, Next::Done(Outcome::Reached));
+        assert!(last.record.distance <= 2.0);
+        assert_eq!(e.outcome(), Some(Outcome::Reached));
+        for (k, s) in steps.iter().enumerate() {
+            assert_eq!(s.record.step as usize, k + 1);
+            assert_eq!(s.record.episode, 3);
+            assert!((1..=6).contains(&s.record.action));
+        }
+        // After the end the engine stays done and never moves again.
+        assert_eq!(e.advance((0, 0), false), Next::Done(Outcome::Reached));
+    }
+
+    #[test]
+    fn action_and_stall_limits_end_the_episode() {
+        let mut config = Experiment::preset(2).unwrap().engine_config();
+        config.max_actions = 7;
+        let mut e = Engine::new(&config, &setup([0.0, 1000.0]));
+        let _ = e.start((0, 0));
+        let mut last = Next::Move(config.actions[0]);
+        for k in 0..7 {
+            last = e.advance((0, 0), false);
+            assert_eq!(last == Next::Done(Outcome::GaveUp), k == 6);
+        }
+        assert_eq!(last, Next::Done(Outcome::GaveUp));
+
+        config.max_actions = 5000;
+        config.stall_limit = 3;
+        let mut e = Engine::new(&config, &setup([0.0, 1000.0]));
+        let _ = e.start((0, 0));
+        assert!(matches!(e.advance((0, 0), true), Next::Move(_)));
+        assert!(matches!(e.advance((0, 0), true), Next::Move(_)));
+        // A free motion resets the count.
+        assert!(matches!(e.advance((0, 0), false), Next::Move(_)));
+        assert!(matches!(e.advance((0, 0), true), Next::Move(_)));
+        assert!(matches!(e.advance((0, 0), true), Next::Move(_)));
+        assert_eq!(e.advance((0, 0), true), Next::Done(Outcome::Stalled));
+    }
+
+    #[test]
+    fn same_setup_same_episode() {
+        let config = Experiment::preset(1).unwrap().engine_config();
+        let run = || {
+            let mut e = Engine::new(&config, &setup([-30.0, 12.0]));
+            let first = e.start((100, -7));
+            let mut ticks = (100, -7);
+            let mut m = first;
+            let mut actions = Vec::new();
+            while let Next::Move(next) = {
+                ticks = (ticks.0 + m.left, ticks.1 + m.right);
+                let s = e.on_motion_done(ticks, false);
+                actions.push(s.record.action);
+                s.next
+            } {
+                m = next;
+            }
+            actions
+        };
+        assert_eq!(run(), run());
+    }
+}

@@ -172,3 +172,43 @@ pub fn write(dir: &Path, name: &str, contents: String) -> anyhow::Result<()> {
     let path = dir.join(name);
     std::fs::write(&path, contents).with_context(|| format!("cannot write {}", path.display()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unwritable_dir_is_a_clear_error() {
+        let base = std::env::temp_dir().join(format!("lad-batch-test-{}", std::process::id()));
+        std::fs::create_dir_all(&base).unwrap();
+        let file = base.join("not-a-dir");
+        std::fs::write(&file, b"x").unwrap();
+        let err = prepare_dir(&file.join("out")).unwrap_err();
+        let msg = format!("{err:#}");
+        assert!(msg.contains("not-a-dir") && msg.contains("--out"), "{msg}");
+        assert!(!msg.contains('\n'));
+        let _ = std::fs::remove_dir_all(base);
+    }
+
+    #[test]
+    fn writes_summary_and_histogram() {
+        let dir = std::env::temp_dir().join(format!("lad-batch-out-{}", std::process::id()));
+        prepare_dir(&dir).unwrap();
+        let exp = Experiment::preset(3).unwrap();
+        let (run, summary) = run_with_progress(&exp, 4, 30, 2).unwrap();
+        write_outputs(&dir, &exp, 4, &run, &summary).unwrap();
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap())
+                .unwrap();
+        assert_eq!(json["seed"], 4);
+        assert_eq!(json["episodes"], 30);
+        assert_eq!(json["experiment"]["scheme"]["kind"], "p");
+        assert!(json["steps"]["p90"].as_f64().unwrap() > 0.0);
+        assert!(json["steps_per_second"].as_f64().unwrap() > 0.0);
+        let svg = std::fs::read_to_string(dir.join("histogram.svg")).unwrap();
+        assert!(svg.starts_with("<svg"));
+        let lines = std::fs::read_to_string(dir.join("episodes.jsonl")).unwrap();
+        assert_eq!(lines.lines().count(), 30);
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}

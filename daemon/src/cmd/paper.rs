@@ -248,3 +248,33 @@ fn paper_md(rows: &[Row], s_lrp: &Summary, seed: u64, episodes: u32) -> String {
     );
     md
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_report_states_every_claim() {
+        let dir = std::env::temp_dir().join(format!("lad-paper-{}", std::process::id()));
+        let code = run(Args {
+            episodes: 40,
+            out: dir.clone(),
+            seed: 2,
+            threads: Some(2),
+        })
+        .unwrap();
+        assert_eq!(code, ExitCode::SUCCESS);
+        let md = std::fs::read_to_string(dir.join("paper.md")).unwrap();
+        for n in 1..=PRESETS {
+            assert!(md.contains(&format!("trajectory{n}.svg")));
+            assert!(dir.join(format!("trajectory{n}.svg")).exists());
+            assert!(dir.join(format!("probabilities{n}.svg")).exists());
+            assert!(dir.join(format!("exp{n}/summary.json")).exists());
+        }
+        assert_eq!(
+            md.matches("**holds**").count() + md.matches("**does not hold**").count(),
+            4
+        );
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
