@@ -284,6 +284,24 @@ fn no_motoron_or_idle_run_state_stops_the_motor() {
 }
 
 #[test]
+fn brake_holds_and_coast_floats() {
+    let mut b = brick();
+    tell(&mut b, &mv(OutputPort::All, 50, false, 0), 0);
+    tell(&mut b, &SetOutputState::brake(OutputPort::A), 100 * MS);
+    tell(&mut b, &SetOutputState::coast(OutputPort::B), 100 * MS);
+    b.advance_to(S);
+    let a = b.output_state(MotorPort::A);
+    let c = b.output_state(MotorPort::B);
+    assert_eq!((a.rotation_count, a.run_state), (45, RunState::Running));
+    assert_eq!((c.rotation_count, c.run_state), (45, RunState::Idle));
+    assert_eq!(b.output_state(MotorPort::C).rotation_count, 450);
+    // A braked, running-forever motor at power 0 does not re-base the tacho target.
+    tell(&mut b, &SetOutputState::regulated(OutputPort::A, 50, 10), S);
+    let s = state(&mut b, OutputPort::A, 2 * S);
+    assert_eq!(s.tacho_count, 45 + 10 + 2);
+}
+
+#[test]
 fn reset_motor_position_semantics() {
     let mut b = brick();
     tell(&mut b, &mv(OutputPort::B, 50, true, 45), 0);

@@ -152,6 +152,28 @@ fn set_output_state_vectors() {
 }
 
 #[test]
+fn set_output_state_constructors() {
+    // Port B, power 50, MOTORON|BRAKE|REGULATED (0x07), speed, running, limit 45 (0x2D).
+    assert_request(
+        &SetOutputState::regulated(OutputPort::B, 50, 45),
+        ReplyMode::None,
+        "80 04 01 32 07 01 00 20 2D 00 00 00",
+    );
+    // Brake port C: power 0, 0x07, speed, running, no limit.
+    assert_request(
+        &SetOutputState::brake(OutputPort::C),
+        ReplyMode::None,
+        "80 04 02 00 07 01 00 20 00 00 00 00",
+    );
+    // Coast all.
+    assert_request(
+        &SetOutputState::coast(OutputPort::All),
+        ReplyMode::None,
+        "80 04 FF 00 00 00 00 00 00 00 00 00",
+    );
+}
+
+#[test]
 fn get_output_state_vectors() {
     assert_request(
         &GetOutputState {

@@ -38,6 +38,44 @@ pub struct SetOutputState {
     pub tacho_limit: u32,
 }
 
+impl SetOutputState {
+    /// A speed-regulated move that brakes at the end: MOTORON | BRAKE | REGULATED, speed
+    /// regulation, running, turning `tacho_limit` degrees (0 = forever). This is the telegram a
+    /// bridge sends, without reply, for each wheel of an automaton step.
+    pub const fn regulated(port: OutputPort, power: i8, tacho_limit: u32) -> Self {
+        Self {
+            port,
+            power,
+            mode: OutputMode::MOTORON
+                .union(OutputMode::BRAKE)
+                .union(OutputMode::REGULATED),
+            regulation: RegulationMode::Speed,
+            turn_ratio: 0,
+            run_state: RunState::Running,
+            tacho_limit,
+        }
+    }
+
+    /// Stop and hold: power 0, running, braked and speed-regulated, so the firmware actively
+    /// holds the shaft (the same telegram the common NXT client libraries send for "brake").
+    pub const fn brake(port: OutputPort) -> Self {
+        Self::regulated(port, 0, 0)
+    }
+
+    /// Let the motor float: power 0, no mode bits, run state idle.
+    pub const fn coast(port: OutputPort) -> Self {
+        Self {
+            port,
+            power: 0,
+            mode: OutputMode::empty(),
+            regulation: RegulationMode::Idle,
+            turn_ratio: 0,
+            run_state: RunState::Idle,
+            tacho_limit: 0,
+        }
+    }
+}
+
 impl LcpCommand for SetOutputState {
     const OPCODE: u8 = 0x04;
     const SYSTEM: bool = false;
