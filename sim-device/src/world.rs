@@ -415,7 +415,11 @@ pub fn to_toml(world: &World) -> String {
     let g = &world.geometry;
     let mut s = String::new();
     let n = &world.noise;
-    let _ = writeln!(s, "noise = {{ slip = {:?}, diameter_mismatch = {:?} }}", n.slip, n.diameter_mismatch);
+    let _ = writeln!(
+        s,
+        "noise = {{ slip = {:?}, diameter_mismatch = {:?} }}",
+        n.slip, n.diameter_mismatch
+    );
     let _ = writeln!(s, "\n[geometry]");
     let _ = writeln!(s, "wheel_radius_cm = {:?}", g.wheel_radius_cm);
     let _ = writeln!(s, "axle_track_cm = {:?}", g.axle_track_cm);
@@ -423,16 +427,28 @@ pub fn to_toml(world: &World) -> String {
     let _ = writeln!(s, "body_radius_cm = {:?}", g.body_radius_cm);
     let _ = writeln!(s, "max_speed = {}", g.max_speed);
     let p = &world.start;
-    let _ = writeln!(s, "\n[start]\nx = {:?}\ny = {:?}\ntheta = {:?}", p.x, p.y, p.theta);
+    let _ = writeln!(
+        s,
+        "\n[start]\nx = {:?}\ny = {:?}\ntheta = {:?}",
+        p.x, p.y, p.theta
+    );
     if let Some([x_min, y_min, x_max, y_max]) = world.bounds {
         let _ = writeln!(s, "\n[bounds]\nx_min = {x_min:?}\ny_min = {y_min:?}\nx_max = {x_max:?}\ny_max = {y_max:?}");
     }
     for o in &world.obstacles {
         match *o {
             Obstacle::Disc { x, y, r } => {
-                let _ = writeln!(s, "\n[[obstacle]]\nshape = \"disc\"\nx = {x:?}\ny = {y:?}\nr = {r:?}");
+                let _ = writeln!(
+                    s,
+                    "\n[[obstacle]]\nshape = \"disc\"\nx = {x:?}\ny = {y:?}\nr = {r:?}"
+                );
             }
-            Obstacle::Rect { x_min, y_min, x_max, y_max } => {
+            Obstacle::Rect {
+                x_min,
+                y_min,
+                x_max,
+                y_max,
+            } => {
                 let _ = writeln!(
                     s,
                     "\n[[obstacle]]\nshape = \"rect\"\nx_min = {x_min:?}\ny_min = {y_min:?}\nx_max = {x_max:?}\ny_max = {y_max:?}"
@@ -450,13 +466,32 @@ mod to_toml_tests {
     #[test]
     fn round_trips_exactly() {
         let world = World {
-            geometry: Geometry { wheel_radius_cm: 2.8, axle_track_cm: 11.2, ticks_per_rev: 360, body_radius_cm: 7.0, max_speed: 1000 },
+            geometry: Geometry {
+                wheel_radius_cm: 2.8,
+                axle_track_cm: 11.2,
+                ticks_per_rev: 360,
+                body_radius_cm: 7.0,
+                max_speed: 1000,
+            },
             obstacles: vec![
-                Obstacle::Disc { x: 10.0 + 17.123456789 / 3.0, y: -2.0 / 3.0, r: 4.0 },
-                Obstacle::Rect { x_min: -50.0, y_min: 30.0, x_max: -30.0, y_max: 35.0 },
+                Obstacle::Disc {
+                    x: 10.0 + 17.123456789 / 3.0,
+                    y: -2.0 / 3.0,
+                    r: 4.0,
+                },
+                Obstacle::Rect {
+                    x_min: -50.0,
+                    y_min: 30.0,
+                    x_max: -30.0,
+                    y_max: 35.0,
+                },
             ],
             bounds: Some([-80.0, -80.0, 80.0, 80.0]),
-            start: Pose { x: 0.0, y: 0.0, theta: 0.0 },
+            start: Pose {
+                x: 0.0,
+                y: 0.0,
+                theta: 0.0,
+            },
             noise: Noise::realistic(),
         };
         let text = to_toml(&world);
