@@ -74,15 +74,13 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Probe<T> {
 
     /// Wait for the reply with `seq`, keeping others in the backlog.
     pub async fn recv(&mut self, seq: u8, wait: Duration) -> Result<Response, ProbeError> {
-        if let Some(i) = self.backlog.iter().position(|r| r.seq == seq) {
-            return Ok(self.backlog.remove(i).response);
-        }
         let deadline = Instant::now() + wait;
         loop {
-            let reply = self.recv_any(deadline).await?;
-            if reply.seq == seq {
-                return Ok(reply.response);
+            // Several replies can arrive in one read; any of them may be the one wanted.
+            if let Some(i) = self.backlog.iter().position(|r| r.seq == seq) {
+                return Ok(self.backlog.remove(i).response);
             }
+            let reply = self.recv_any(deadline).await?;
             self.backlog.push(reply);
         }
     }
@@ -342,6 +340,7 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(probe: &mut Probe<T>) ->
         }
     });
     check!("stop ends a running move, both answered", "§4.1", {
+        let before = report(probe.call(Command::GetReport).await).map(|r| r.left).unwrap_or(0);
         let seq = probe.next_seq();
         let long = Command::Move { left: 4 * i32::from(speed), right: 4 * i32::from(speed), speed };
         let _ = probe.send(seq, long.clone()).await;
@@ -351,7 +350,9 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(probe: &mut Probe<T>) ->
             (Ok(s), Ok(m)) if s.state != MotionState::Moving && m.state != MotionState::Moving && s.done_seq == seq => {
                 let again = report(probe.call(Command::GetReport).await);
                 match again {
-                    Ok(a) if a.left == s.left && a.right == s.right => Ok(format!("stopped at {} ticks", s.left)),
+                    Ok(a) if a.left == s.left && a.right == s.right => {
+                        Ok(format!("stopped after {} of {} ticks", s.left - before, 4 * i32::from(speed)))
+                    }
                     other => Err(format!("wheels still turning after Stop: {other:?} vs {s:?}")),
                 }
             }

@@ -12,10 +12,11 @@ use std::str::FromStr;
 
 use lad_protocol::client::Client;
 use lad_protocol::host::LinkConfig;
-use nix::fcntl::{Flock, FlockArg};
-use std::os::unix::fs::OpenOptionsExt;
 use thiserror::Error;
 use tokio_serial::{SerialPort, SerialPortBuilderExt, SerialStream};
+
+/// The serial stream every link runs over.
+pub type Port = SerialStream;
 
 /// Default baud rate for `serial:` robots. (A pty ignores it.)
 pub const DEFAULT_BAUD: u32 = 115_200;
@@ -204,67 +205,16 @@ impl Emulator {
     }
 }
 
-/// An open serial port, exclusively ours: the stream plus an advisory `flock` on the device.
-///
-/// serialport already sets `TIOCEXCL`, but Linux lets root through that; the `flock` also
-/// stops a second `lad` running as root (CI, a Raspberry Pi) from sharing the robot.
-#[derive(Debug)]
-pub struct Port {
-    stream: SerialStream,
-    _lock: Flock<std::fs::File>,
-}
-
-impl tokio::io::AsyncRead for Port {
-    fn poll_read(
-        mut self: std::pin::Pin<&mut Self>,
-        cx: &mut std::task::Context<'_>,
-        buf: &mut tokio::io::ReadBuf<'_>,
-    ) -> std::task::Poll<std::io::Result<()>> {
-        std::pin::Pin::new(&mut self.stream).poll_read(cx, buf)
-    }
-}
-
-impl tokio::io::AsyncWrite for Port {
-    fn poll_write(
-        mut self: std::pin::Pin<&mut Self>,
-        cx: &mut std::task::Context<'_>,
-        buf: &[u8],
-    ) -> std::task::Poll<std::io::Result<usize>> {
-        std::pin::Pin::new(&mut self.stream).poll_write(cx, buf)
-    }
-    fn poll_flush(mut self: std::pin::Pin<&mut Self>, cx: &mut std::task::Context<'_>) -> std::task::Poll<std::io::Result<()>> {
-        std::pin::Pin::new(&mut self.stream).poll_flush(cx)
-    }
-    fn poll_shutdown(
-        mut self: std::pin::Pin<&mut Self>,
-        cx: &mut std::task::Context<'_>,
-    ) -> std::task::Poll<std::io::Result<()>> {
-        std::pin::Pin::new(&mut self.stream).poll_shutdown(cx)
-    }
-}
-
-/// Open a serial port for the protocol: exclusive (a second opener gets `Busy`), raw, with any
-/// stale input from an earlier session discarded.
+/// Open a serial port for the protocol: exclusive (serialport sets `TIOCEXCL` and takes an
+/// exclusive `flock`, which also holds against root), raw, with stale input discarded.
 pub fn open_serial(path: &Path, baud: u32) -> Result<Port, RobotError> {
-    // Take the lock first, through a separate descriptor: flock conflicts between any two
-    // open file descriptions of the same device, so this is all it takes.
-    let file = std::fs::OpenOptions::new()
-        .read(true)
-        .custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits() | nix::fcntl::OFlag::O_NOCTTY.bits())
-        .open(path)
-        .map_err(|e| match e.kind() {
-            std::io::ErrorKind::NotFound => RobotError::NoSuchPort(path.into()),
-            std::io::ErrorKind::PermissionDenied => RobotError::Permission(path.into()),
-            _ => RobotError::Busy(path.into()),
-        })?;
-    let lock = Flock::lock(file, FlockArg::LockExclusiveNonblock).map_err(|_| RobotError::Busy(path.into()))?;
     let path_str = path.to_string_lossy();
     let port = tokio_serial::new(path_str.as_ref(), baud)
         .timeout(std::time::Duration::from_millis(100))
         .open_native_async()
         .map_err(|e| classify_open_error(path, e))?;
     let _ = port.clear(tokio_serial::ClearBuffer::All);
-    Ok(Port { stream: port, _lock: lock })
+    Ok(port)
 }
 
 fn classify_open_error(path: &Path, e: tokio_serial::Error) -> RobotError {
@@ -273,7 +223,7 @@ fn classify_open_error(path: &Path, e: tokio_serial::Error) -> RobotError {
         ErrorKind::NoDevice if !path.exists() => RobotError::NoSuchPort(path.into()),
         ErrorKind::Io(std::io::ErrorKind::NotFound) => RobotError::NoSuchPort(path.into()),
         ErrorKind::Io(std::io::ErrorKind::PermissionDenied) => RobotError::Permission(path.into()),
-        _ if e.description.contains("busy") || e.description.contains("Resource busy") => RobotError::Busy(path.into()),
+        _ if e.description.contains("busy") || e.description.contains("exclusive lock") => RobotError::Busy(path.into()),
         _ if !path.exists() => RobotError::NoSuchPort(path.into()),
         _ => RobotError::Open { path: path.into(), source: e },
     }
