@@ -101,7 +101,7 @@ impl SimRobot {
     fn sim_now(&self, wall_us: u64) -> u64 {
         if self.fast() {
             match self.speed_anchor {
-                Some((w, s)) => s + wall_us.saturating_sub(w),
+                Some((w, s)) => s.saturating_add(wall_us.saturating_sub(w)),
                 None => self.sim.time_us(),
             }
         } else {
@@ -251,6 +251,6 @@ impl Robot for SimRobot {
         let end = self.sim.motion_end_us()?;
         // Back to wall time, rounded up so the dispatcher never polls before the end.
         // One µs of slack absorbs float rounding in the scale.
-        Some((end as f64 / self.scale).ceil() as u64 + 1)
+        Some(((end as f64 / self.scale).ceil() as u64).saturating_add(1))
     }
 }

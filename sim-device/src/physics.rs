@@ -490,7 +490,7 @@ impl Sim {
     pub fn motion_end_us(&self) -> Option<u64> {
         let m = self.motion.as_ref()?;
         let end = m.contact_tau.or(m.end_tau)?;
-        Some(m.start_us + tau_to_us(end, m.tau_per_us))
+        Some(m.start_us.saturating_add(tau_to_us(end, m.tau_per_us)))
     }
 
     /// Execute a tick-limited move to completion in simulated time: both wheels finish
@@ -678,12 +678,12 @@ impl Sim {
             m.start_ticks.1.wrapping_add(trunc_f(m.ticks_right * tau)),
         );
         if stalled {
-            self.time_us = m.start_us + tau_to_us(tau, m.tau_per_us);
+            self.time_us = m.start_us.saturating_add(tau_to_us(tau, m.tau_per_us));
             self.ended_us = self.time_us;
             self.motion = None;
             self.activity = Activity::Stalled;
         } else if finished {
-            self.time_us = m.start_us + tau_to_us(tau, m.tau_per_us);
+            self.time_us = m.start_us.saturating_add(tau_to_us(tau, m.tau_per_us));
             self.ended_us = self.time_us;
             self.motion = None;
             self.activity = Activity::Idle;

@@ -16,7 +16,9 @@ use std::time::Instant;
 use lad_protocol::device::Dispatcher;
 use nix::errno::Errno;
 use nix::fcntl::{fcntl, FcntlArg, OFlag};
-use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
+#[cfg(not(any(target_os = "linux", target_os = "android")))]
+use nix::poll::{poll, PollTimeout};
+use nix::poll::{PollFd, PollFlags};
 use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
 
 use crate::device::SimRobot;
@@ -214,13 +216,9 @@ pub fn serve(
             return Ok(ServeEnd::HostHungUp);
         }
 
-        let timeout = match dispatcher.next_deadline(robot) {
-            None => PollTimeout::NONE,
-            Some(d) => {
-                let ms = d.saturating_sub(now()).div_ceil(1000);
-                PollTimeout::from(u16::try_from(ms).unwrap_or(u16::MAX))
-            }
-        };
+        let timeout_us = dispatcher
+            .next_deadline(robot)
+            .map(|d| d.saturating_sub(now()));
         let mut events = PollFlags::POLLIN;
         if !queue.is_empty() {
             events |= PollFlags::POLLOUT;
@@ -229,7 +227,7 @@ pub fn serve(
         if let Some(w) = wake {
             fds.push(PollFd::new(w, PollFlags::POLLIN));
         }
-        match poll(&mut fds, timeout) {
+        match wait(&mut fds, timeout_us) {
             Ok(_) => {}
             Err(Errno::EINTR) => continue,
             Err(e) => return Err(PtyError::Io(e)),
@@ -271,6 +269,29 @@ pub fn serve(
             }
         }
     }
+}
+
+/// poll(2) for at most `timeout_us` (forever if `None`). Linux has ppoll, whose timespec
+/// timeout keeps a real-time `Move` reply within µs of the motion's end instead of up to 1 ms
+/// late; elsewhere poll's milliseconds, rounded up so the deadline is never missed early.
+#[cfg(any(target_os = "linux", target_os = "android"))]
+fn wait(fds: &mut [PollFd<'_>], timeout_us: Option<u64>) -> nix::Result<i32> {
+    use nix::sys::time::TimeSpec;
+    let ts = timeout_us.map(|us| {
+        // Capped at a day: the loop just comes round again.
+        let us = us.min(86_400_000_000);
+        TimeSpec::from_duration(std::time::Duration::from_micros(us))
+    });
+    nix::poll::ppoll(fds, ts, None)
+}
+
+#[cfg(not(any(target_os = "linux", target_os = "android")))]
+fn wait(fds: &mut [PollFd<'_>], timeout_us: Option<u64>) -> nix::Result<i32> {
+    let timeout = match timeout_us {
+        None => PollTimeout::NONE,
+        Some(us) => PollTimeout::from(u16::try_from(us.div_ceil(1000)).unwrap_or(u16::MAX)),
+    };
+    poll(fds, timeout)
 }
 
 /// Write as much of `queue` as the pty takes. `Ok(None)`: the host hung up.
