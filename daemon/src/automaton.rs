@@ -75,8 +75,13 @@ pub enum Scheme {
     /// estimate. Beyond the paper.
     ///
     /// The estimates are exponentially weighted (ê_i ← ê_i + λ(x − ê_i) for the chosen action,
-    /// x = 1 − β) rather than the classical running mean, because the robot's environment is not
-    /// stationary: the best action changes as the robot moves, and old evidence must fade.
+    /// x = 1 − β) rather than the classical running mean, and the estimates of the actions not
+    /// chosen relax towards the prior ½ (ê_j ← ê_j + (λ/2)(½ − ê_j)), because the robot's
+    /// environment is not stationary: the best action changes as the robot moves, and evidence
+    /// about an action not tried lately must fade. Without the relaxation a stale, once-good
+    /// estimate captures p (in experiment 1's setting fewer than 1 in 4 episodes reached the
+    /// goal); with it, `resolution = 1, lambda = 1, reward_inaction = false` reaches it in
+    /// nearly all.
     Pursuit {
         /// The resolution N ≥ 1; the step is 1/(6N).
         resolution: u32,
@@ -378,6 +383,12 @@ impl Automaton {
                 reward_inaction,
             } => {
                 let x = if favourable { 1.0 } else { 0.0 };
+                // Unchosen estimates fade towards the prior (see the variant's docs).
+                for (j, e) in self.estimates.iter_mut().enumerate() {
+                    if j != i {
+                        *e += 0.5 * lambda * (0.5 - *e);
+                    }
+                }
                 self.estimates[i] += lambda * (x - self.estimates[i]);
                 if favourable || !reward_inaction {
                     let m = argmax(&self.estimates);

@@ -392,6 +392,36 @@ mod tests {
     }
 
     #[test]
+    fn beyond_the_paper_schemes_reach_goals() {
+        use crate::automaton::Scheme;
+        let mut exp = Experiment::preset(1).unwrap();
+        for scheme in [
+            Scheme::Pursuit {
+                resolution: 1,
+                lambda: 1.0,
+                reward_inaction: false,
+            },
+            Scheme::Adaptive {
+                a_min: 0.3,
+                a_max: 0.9,
+                b_min: 0.3,
+                b_max: 0.9,
+                lambda: 0.2,
+            },
+            Scheme::Q {
+                a: 0.7,
+                b: 0.7,
+                levels: 5,
+            },
+            Scheme::S { a: 0.7, b: 0.7 },
+        ] {
+            exp.scheme = scheme;
+            let s = Summary::of(&run(&exp, 3, 200, 2, &Progress::default()).unwrap());
+            assert!(s.success_rate > 0.9, "{scheme:?}: {s:?}");
+        }
+    }
+
+    #[test]
     fn stats_nearest_rank() {
         let s = Stats::of((1..=10).map(f64::from));
         assert_eq!((s.median, s.p90, s.max, s.mean), (5.0, 9.0, 10.0, 5.5));
