@@ -4,6 +4,12 @@
 //! Episode `i` of a run seeded with `s` depends only on (s, i) — its goal, obstacles, automaton
 //! stream and physics stream are all derived from them (see [`Experiment::episode`]) — and
 //! results are collected by index, so a run gives identical results on any number of threads.
+//!
+//! Across platforms: the random streams and the automaton are bit-identical everywhere (integer
+//! seeding and IEEE-exact arithmetic only). Odometry and physics use `sin`/`cos` from the
+//! platform's libm, which may differ in the last bit between systems; a response is a comparison
+//! of distances, so such a difference only matters in the rare step where two distances tie to
+//! within an ulp.
 
 use crate::engine::{Engine, EngineConfig, Next, Outcome, StepRecord};
 use crate::experiment::{Episode, Experiment};

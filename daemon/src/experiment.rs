@@ -22,6 +22,7 @@
 //! ticks = 45
 //! speed = 360
 //! # table = [[45, 45], [0, 45], [45, 0], [-45, -45], [0, -45], [-45, 0]]  # … or (right, left)
+//! # speeds = [360, 360, 360, 180, 180, 180]  # one speed per action instead of `speed`
 //!
 //! [goal]                 # a fixed goal, or a random region
 //! x = [-60.0, 60.0]
@@ -472,7 +473,7 @@ impl Experiment {
             self.obstacles
                 .discs
                 .iter()
-                .all(|d| (d.x - gx).hypot(d.y - gy) >= d.r + self.robot_radius)
+                .all(|d| dist(d.x - gx, d.y - gy) >= d.r + self.robot_radius)
         };
         let goal = match self.goal {
             Goal::Fixed(p) => p,
@@ -484,7 +485,7 @@ impl Experiment {
                     let gx = x[0] + (x[1] - x[0]) * unit(&mut rng);
                     let gy = y[0] + (y[1] - y[0]) * unit(&mut rng);
                     g = [gx, gy];
-                    if (gx - s.x).hypot(gy - s.y) >= min_distance && fixed_clear(gx, gy) {
+                    if dist(gx - s.x, gy - s.y) >= min_distance && fixed_clear(gx, gy) {
                         break;
                     }
                 }
@@ -513,6 +514,12 @@ impl Experiment {
             sim_seed: stream(seed, index, 2),
         }
     }
+}
+
+/// √(dx² + dy²) with IEEE-exact operations only: `hypot` comes from the platform's libm and
+/// may differ in the last bit, which must not change which goals an episode draws.
+fn dist(dx: f64, dy: f64) -> f64 {
+    (dx * dx + dy * dy).sqrt()
 }
 
 fn positive(key: &str, v: f64) -> Result<(), ExperimentError> {
@@ -577,6 +584,8 @@ struct ActionsFile {
     speed: Option<u16>,
     /// (right, left) per action, as Table 1 prints them.
     table: Option<Vec<[i32; 2]>>,
+    /// One speed per action (ticks/s), overriding `speed`.
+    speeds: Option<Vec<u16>>,
 }
 
 #[derive(Deserialize)]
@@ -645,6 +654,26 @@ impl File {
                     exp.actions = table1(w, speed);
                 }
                 (None, None) => exp.actions.iter_mut().for_each(|m| m.speed = speed),
+            }
+            if let Some(speeds) = a.speeds {
+                if a.speed.is_some() {
+                    return Err(invalid(
+                        "actions.speeds",
+                        "give either actions.speed or actions.speeds, not both",
+                    ));
+                }
+                if speeds.len() != ACTIONS {
+                    return Err(invalid(
+                        "actions.speeds",
+                        format!(
+                            "has {} entries: give exactly {ACTIONS}, one per action",
+                            speeds.len()
+                        ),
+                    ));
+                }
+                for (m, v) in exp.actions.iter_mut().zip(speeds) {
+                    m.speed = v;
+                }
             }
         }
         if let Some([x, y, theta]) = self.start {
@@ -790,6 +819,19 @@ min_distance = 40
         );
         assert_eq!(e.obstacles.on_segment.len(), 2);
         assert!(matches!(e.goal, Goal::Region { min_distance, .. } if min_distance == 40.0));
+        let t = Experiment::parse(
+            "[actions]\ntable = [[10, 10], [0, 10], [10, 0], [-10, -10], [0, -10], [-10, 0]]\nspeeds = [1, 2, 3, 4, 5, 6]",
+        )
+        .unwrap();
+        assert_eq!(
+            t.actions[1],
+            Motion {
+                left: 10,
+                right: 0,
+                speed: 2
+            }
+        );
+        assert!(err("[actions]\nspeeds = [1, 2]").contains("`actions.speeds`"));
         let f = Experiment::parse("[goal]\nfixed = [30, 40]\n[obstacles]\ndiscs = [[15, 20, 3]]")
             .unwrap();
         assert_eq!(f.episode(0, 5).setup.goal, [30.0, 40.0]);
