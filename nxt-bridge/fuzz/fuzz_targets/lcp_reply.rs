@@ -1,0 +1,22 @@
+//! Any bytes as a reply to every command, and as a request: must return, never panic.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use nxt_bridge::lcp::{self, commands::*, LcpCommand};
+
+fn check<C: LcpCommand>(data: &[u8]) {
+    let _ = lcp::decode_reply::<C>(data);
+    let _ = lcp::decode_request_body::<C>(data);
+}
+
+fuzz_target!(|data: &[u8]| {
+    check::<SetOutputState>(data);
+    check::<GetOutputState>(data);
+    check::<ResetMotorPosition>(data);
+    check::<KeepAlive>(data);
+    check::<GetBatteryLevel>(data);
+    check::<PlayTone>(data);
+    check::<GetFirmwareVersion>(data);
+    check::<GetDeviceInfo>(data);
+    let _ = lcp::parse_request(data);
+});
