@@ -186,6 +186,26 @@ impl EmulatedBrick {
         self.now_us = now_us;
     }
 
+    /// The next instant at which some motor's speed changes without a new command (a tacho
+    /// target reached, an overshoot ending) or the brick switches itself off; `None` if nothing
+    /// will change before the next command.
+    ///
+    /// Between now and that instant every [`EmulatedBrick::speed_deg_per_s`] is constant, so a
+    /// physics engine can integrate Eq. 9 exactly as one arc per interval: read the speeds,
+    /// integrate up to `min(next_event_us, frame end)`, `advance_to` there, repeat. On contact
+    /// with an obstacle it advances to the contact instant and calls
+    /// [`EmulatedBrick::set_blocked`].
+    pub fn next_event_us(&self) -> Option<u64> {
+        if self.off {
+            return None;
+        }
+        let motors = self
+            .motors
+            .iter()
+            .filter_map(|motor| motor.next_change_us(self.now_us));
+        motors.chain(self.sleep_deadline_us()).min()
+    }
+
     fn sleep_deadline_us(&self) -> Option<u64> {
         (self.config.sleep_timeout_min != 0).then(|| {
             let timeout_us = u64::from(self.config.sleep_timeout_min) * 60 * 1_000_000;

@@ -200,6 +200,41 @@ fn limit_is_reached_at_the_exact_microsecond() {
 }
 
 #[test]
+fn next_event_marks_every_speed_change() {
+    let config = BrickConfig {
+        sleep_timeout_min: 0,
+        ..BrickConfig::default()
+    };
+    let mut b = EmulatedBrick::new(config, 0);
+    assert_eq!(b.next_event_us(), None);
+    tell(&mut b, &mv(OutputPort::B, 50, true, 45), 0);
+    tell(&mut b, &mv(OutputPort::C, 25, true, 45), 0);
+    // B reaches 45 degrees after 100 ms, C (225 deg/s) after 200 ms.
+    let mut events = Vec::new();
+    while let Some(at) = b.next_event_us() {
+        let speeds = [MotorPort::B, MotorPort::C].map(|p| b.speed_deg_per_s(p));
+        events.push((at, speeds));
+        b.advance_to(at);
+    }
+    assert_eq!(
+        events,
+        [
+            (100 * MS, [450, 225]),
+            (100 * MS + BRAKE_STOP_US, [450, 225]),
+            (200 * MS, [0, 225]),
+            (200 * MS + BRAKE_STOP_US, [0, 225]),
+        ]
+    );
+    assert_eq!(b.speed_deg_per_s(MotorPort::C), 0);
+    // The sleep timer is an event too.
+    let mut sleepy = brick();
+    assert_eq!(sleepy.next_event_us(), Some(10 * 60 * S));
+    sleepy.advance_to(10 * 60 * S);
+    assert!(sleepy.is_off());
+    assert_eq!(sleepy.next_event_us(), None);
+}
+
+#[test]
 fn coasting_overshoots_more_than_braking() {
     let mut b = brick();
     tell(&mut b, &mv(OutputPort::B, 50, true, 45), 0);

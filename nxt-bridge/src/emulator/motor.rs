@@ -262,6 +262,30 @@ impl Motor {
         }
     }
 
+    /// The first instant after `now_us` at which this motor's speed or run state changes by
+    /// itself (target reached, overshoot over), or `None` if it will not change before the next
+    /// command. `now_us` must be the time the model was last advanced to.
+    pub(crate) fn next_change_us(&self, now_us: u64) -> Option<u64> {
+        let speed = self.speed();
+        match self.drive {
+            Drive::Off => None,
+            Drive::Run { .. } if self.run_forever => None,
+            Drive::Run { .. } => {
+                let left = self.to_target_udeg();
+                if left <= 0 {
+                    // Already past the target: the next advance switches to idle at once.
+                    Some(now_us.saturating_add(1))
+                } else if speed == 0 {
+                    None
+                } else {
+                    let needed = left.unsigned_abs().div_ceil(speed.unsigned_abs());
+                    Some(now_us.saturating_add(needed))
+                }
+            }
+            Drive::Overshoot { until_us, .. } => Some(until_us.max(now_us.saturating_add(1))),
+        }
+    }
+
     /// Runs the model from `from_us` to `to_us`, handling a target reached in between at the
     /// exact microsecond it is reached.
     pub(crate) fn advance(&mut self, from_us: u64, to_us: u64) {
