@@ -210,4 +210,35 @@ proptest! {
         }
         brick.advance_to(u64::MAX);
     }
+
+    #[test]
+    fn advancing_in_pieces_equals_advancing_at_once(
+        cmds in proptest::collection::vec((any_set_output_state(), 0u64..300_000), 1..15),
+        cuts in proptest::collection::vec(0u64..300_000, 0..30),
+    ) {
+        // A physics engine may advance the brick at any instants it likes; the motors must end
+        // up exactly where a brick advanced only at command times ends up.
+        use nxt_bridge::lcp::MotorPort;
+        let mut coarse = EmulatedBrick::new(BrickConfig::default(), 0);
+        let mut fine = EmulatedBrick::new(BrickConfig::default(), 0);
+        let mut now = 0;
+        for (i, (cmd, gap)) in cmds.iter().enumerate() {
+            let telegram = lcp::encode_request(cmd, ReplyMode::None).expect("fits");
+            for cut in cuts.iter().skip(i * 2).take(2) {
+                fine.advance_to(now + cut % gap.max(&1));
+                if let Some(at) = fine.next_event_us() {
+                    fine.advance_to(at.min(now + gap));
+                }
+            }
+            now += gap;
+            coarse.handle(&telegram, now);
+            fine.handle(&telegram, now);
+        }
+        coarse.advance_to(now + 1_000_000);
+        fine.advance_to(now + 1_000_000);
+        for port in MotorPort::ALL {
+            prop_assert_eq!(coarse.output_state(port), fine.output_state(port));
+            prop_assert_eq!(coarse.shaft_angle_udeg(port), fine.shaft_angle_udeg(port));
+        }
+    }
 }
