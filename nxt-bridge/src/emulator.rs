@@ -23,7 +23,7 @@
 //! | GETFIRMWAREVERSION (system) | `02 88 00` + [`BrickConfig::firmware`] |
 //! | GETDEVICEINFO (system) | `02 9B 00` + name, Bluetooth address, link quality 0, free flash |
 //! | any other opcode | `02 <opcode> BE` (unknown opcode) |
-//! | body shorter or longer than the layout | `02 <opcode> BF` (insane packet) |
+//! | body shorter or longer than the layout | `02 <opcode> BF` (insane packet), zero-padded to the reply's length like every failed reply |
 //! | more than 64 bytes | `02 <opcode> BF` |
 //! | type byte 0x02 or unknown, fewer than 2 bytes | nothing |
 //!
