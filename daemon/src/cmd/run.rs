@@ -199,6 +199,8 @@ async fn drive(args: &Args, spec: &RobotSpec, exp: &Experiment, seed: u64, st: &
     let mut sigint = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
     let mut sigterm = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
     let config = exp.engine_config();
+    // Progress redraws one line in place, so only on a terminal.
+    let tty = !args.quiet && std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut conn: Option<Connection> = None;
     for index in 0..args.episodes {
         let episode = exp.episode(seed, index);
@@ -207,7 +209,9 @@ async fn drive(args: &Args, spec: &RobotSpec, exp: &Experiment, seed: u64, st: &
         // The emulator is started afresh for each episode with that episode's world (its
         // obstacles depend on the goal); a real robot keeps its link and starts where it stands.
         if matches!(spec, RobotSpec::Sim { .. }) || conn.is_none() {
-            drop(conn.take());
+            if let Some(old) = conn.take() {
+                save_link(st, &old);
+            }
             let sim = SimOptions {
                 time_scale: args.time_scale,
                 seed: episode.sim_seed,
@@ -277,7 +281,7 @@ async fn drive(args: &Args, spec: &RobotSpec, exp: &Experiment, seed: u64, st: &
             st.log.write_all(text.as_bytes()).context("writing trajectory.jsonl")?;
             st.records.push(step.record);
             st.latencies.push(latency.as_secs_f64() * 1e6);
-            if !args.quiet && last_progress.elapsed() > Duration::from_millis(250) {
+            if tty && last_progress.elapsed() > Duration::from_millis(250) {
                 last_progress = Instant::now();
                 eprint!("\r\x1b[Kepisode {index}: step {} distance {:.1} cm", step.record.step, step.record.distance);
             }
@@ -287,11 +291,13 @@ async fn drive(args: &Args, spec: &RobotSpec, exp: &Experiment, seed: u64, st: &
             }
         };
         record_episode(st, &engine, &episode);
-        save_link(st, c);
         collect_truth(st, &truth_tmp, index)?;
+        if tty {
+            eprint!("\r\x1b[K");
+        }
         if !args.quiet {
             eprintln!(
-                "\r\x1b[Kepisode {index}: {} after {} steps, {:.2} cm from the goal",
+                "episode {index}: {} after {} steps, {:.2} cm from the goal",
                 match outcome {
                     Outcome::Reached => "reached",
                     Outcome::GaveUp => "gave up",
@@ -342,9 +348,9 @@ fn record_episode(st: &mut State, engine: &Engine, episode: &Episode) {
     });
 }
 
+/// Add a connection's counters to the run's; call once per connection, as it is retired.
 fn save_link(st: &mut State, c: &Connection) {
     let s = c.client.stats();
-    // Counters accumulate over the per-episode connections.
     st.link.requests += s.requests;
     st.link.retransmitted += s.retransmitted;
     st.link.timeouts += s.timeouts;
