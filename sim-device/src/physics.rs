@@ -770,6 +770,15 @@ impl Sim {
             return None;
         }
         let axle = self.world.geometry.axle_track_cm;
+        // On a turning path the centre retraces its circle every full turn of the heading, so
+        // a turn that found nothing will never find anything: search at most one period. This
+        // bounds the work for long constant-speed runs and many-revolution moves.
+        let turn_rate = ((seg.d_right - seg.d_left) / axle).abs();
+        let b = if turn_rate > 0.0 {
+            b.min(a + std::f64::consts::TAU / turn_rate)
+        } else {
+            b
+        };
         let clear = |tau: f64| {
             let p = seg.centre_at(axle, tau);
             self.world.clearance(p.x, p.y)

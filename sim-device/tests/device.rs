@@ -370,3 +370,62 @@ fn fast_mode_constant_speeds_run_on_the_wall_clock() {
     assert_eq!((r.left, r.state), (95, MotionState::Idle));
     assert_eq!(r.time_us, 625_000);
 }
+
+#[derive(Debug, Clone)]
+enum Call {
+    Move(i32, i32, u16),
+    Speed(i16, i16),
+    Stop,
+    Sample,
+}
+
+fn call() -> impl proptest::strategy::Strategy<Value = (Call, u64)> {
+    use proptest::prelude::*;
+    let c = prop_oneof![
+        (any::<i32>(), any::<i32>(), any::<u16>()).prop_map(|(l, r, s)| Call::Move(l, r, s)),
+        (-2000i32..2000, -2000i32..2000, 0u16..2000).prop_map(|(l, r, s)| Call::Move(l, r, s)),
+        (any::<i16>(), any::<i16>()).prop_map(|(l, r)| Call::Speed(l, r)),
+        Just(Call::Stop),
+        Just(Call::Sample),
+    ];
+    // Time steps, including none and huge ones.
+    (c, prop_oneof![Just(0u64), 0u64..200_000, any::<u64>()])
+}
+
+proptest::proptest! {
+    /// Whatever the calls, arguments and times (even unvalidated ones, as `lad` may pass the
+    /// physics directly), nothing panics, poses stay finite and the body never enters an
+    /// obstacle.
+    #[test]
+    fn any_call_sequence_is_safe(
+        calls in proptest::collection::vec(call(), 1..40),
+        scale in proptest::prop_oneof![proptest::strategy::Just(0.0f64), 0.001f64..100.0],
+        noisy in proptest::bool::ANY,
+    ) {
+        use lad_protocol::robot::Robot;
+        let world = World {
+            obstacles: vec![
+                Obstacle::Disc { x: 0.0, y: 20.0, r: 4.0 },
+                Obstacle::Rect { x_min: 10.0, y_min: -30.0, x_max: 40.0, y_max: -10.0 },
+            ],
+            bounds: Some([-60.0, -60.0, 60.0, 60.0]),
+            noise: if noisy { sim_device::Noise::realistic() } else { sim_device::Noise::none() },
+            ..World::default()
+        };
+        let mut robot = SimRobot::new(Sim::new(world.clone(), 9), scale);
+        let mut now = 0u64;
+        for (c, dt) in calls {
+            now = now.saturating_add(dt);
+            match c {
+                Call::Move(l, r, s) => robot.start_move(l, r, s, now),
+                Call::Speed(l, r) => robot.set_speed(l, r, now),
+                Call::Stop => robot.stop(now),
+                Call::Sample => { robot.sample(now); }
+            }
+            let _ = robot.next_event_us();
+            let p = robot.sim().pose();
+            proptest::prop_assert!(p.x.is_finite() && p.y.is_finite() && p.theta.is_finite());
+            proptest::prop_assert!(world.clearance(p.x, p.y) >= -1e-9, "overlap at {:?}", p);
+        }
+    }
+}
