@@ -4,7 +4,7 @@ use nxt_bridge::emulator::motor::{
     BRAKE_STOP_US, COAST_STOP_US, REGULATED_DEG_PER_S_PER_POWER, UDEG_PER_DEG,
     UNREGULATED_DEG_PER_S_PER_POWER,
 };
-use nxt_bridge::emulator::{BrickConfig, EmulatedBrick};
+use nxt_bridge::emulator::{udeg_to_rad, BrickConfig, EmulatedBrick};
 use nxt_bridge::lcp::commands::*;
 use nxt_bridge::lcp::framing::FrameDecoder;
 use nxt_bridge::lcp::{
@@ -281,6 +281,7 @@ fn speed_is_proportional_to_power() {
         deltas[2],
         -20 * REGULATED_DEG_PER_S_PER_POWER * UDEG_PER_DEG
     );
+    assert!((udeg_to_rad(180 * UDEG_PER_DEG) - std::f64::consts::PI).abs() < 1e-12);
     // Deltas are since the previous take.
     b.advance_to(S + 10 * MS);
     assert_eq!(b.take_angle_deltas_udeg()[0], 9 * UDEG_PER_DEG);
