@@ -103,10 +103,10 @@ pub fn episode_sim(base: &World, episode: &Episode) -> Sim {
     Sim::new(world, episode.sim_seed)
 }
 
-/// Runs one episode to its end without recording: the batch hot path.
+/// Runs one episode to its end without recording: the batch hot path. `engine` must be new or
+/// [`Engine::reset`] for this episode, and `sim` at the episode's start.
 #[inline]
-pub fn run_episode(config: &EngineConfig, sim: &mut Sim, episode: &Episode) -> EpisodeResult {
-    let mut engine = Engine::new(config, &episode.setup);
+pub fn run_episode(engine: &mut Engine, sim: &mut Sim) -> EpisodeResult {
     let mut motion = engine.start(sim.ticks());
     loop {
         let out = sim.run_move(motion.left, motion.right, motion.speed);
@@ -114,13 +114,58 @@ pub fn run_episode(config: &EngineConfig, sim: &mut Sim, episode: &Episode) -> E
             Next::Move(m) => motion = m,
             Next::Done(outcome) => {
                 return EpisodeResult {
-                    episode: episode.setup.episode,
+                    episode: engine.setup().episode,
                     outcome,
                     steps: engine.steps(),
                     final_distance: engine.distance(),
                 }
             }
         }
+    }
+}
+
+/// One worker's reusable state: an engine and a simulation, so that an episode costs no
+/// allocation and no recomputation of cached arcs.
+struct Worker<'a> {
+    world: &'a World,
+    engine: Engine,
+    sim: Sim,
+    /// Noise off: the physics' random stream is never drawn from, so resetting one `Sim` is
+    /// exactly equivalent to a fresh one seeded per episode (checked by the tests that compare
+    /// batch results with fresh-per-episode traces and across thread counts).
+    reuse_sim: bool,
+}
+
+impl<'a> Worker<'a> {
+    fn new(world: &'a World, config: &EngineConfig, first: &Episode) -> Self {
+        Worker {
+            world,
+            engine: Engine::new(config, &first.setup),
+            sim: episode_sim(world, first),
+            reuse_sim: world.noise.is_none(),
+        }
+    }
+
+    fn run(&mut self, episode: &Episode) -> EpisodeResult {
+        if self.reuse_sim {
+            let s = episode.setup.start;
+            self.sim.reset(physics::Pose::new(s.x, s.y, s.theta));
+            if !episode.obstacles.is_empty()
+                || self.sim.world().obstacles.len() != self.world.obstacles.len()
+            {
+                let mut obstacles = self.world.obstacles.clone();
+                obstacles.extend(episode.obstacles.iter().map(|d| Obstacle::Disc {
+                    x: d.x,
+                    y: d.y,
+                    r: d.r,
+                }));
+                self.sim.set_obstacles(obstacles);
+            }
+        } else {
+            self.sim = episode_sim(self.world, episode);
+        }
+        self.engine.reset(&episode.setup);
+        run_episode(&mut self.engine, &mut self.sim)
     }
 }
 
@@ -211,6 +256,7 @@ pub fn run(
             .map(|_| {
                 scope.spawn(|| {
                     let mut out = Vec::new();
+                    let mut worker: Option<Worker<'_>> = None;
                     loop {
                         let first = next.fetch_add(CHUNK, Ordering::Relaxed);
                         if first >= episodes {
@@ -220,8 +266,9 @@ pub fn run(
                         let last = first.saturating_add(CHUNK).min(episodes);
                         for i in first..last {
                             let episode = exp.episode(seed, i);
-                            let mut sim = episode_sim(&world, &episode);
-                            let r = run_episode(&config, &mut sim, &episode);
+                            let w = worker
+                                .get_or_insert_with(|| Worker::new(&world, &config, &episode));
+                            let r = w.run(&episode);
                             steps += u64::from(r.steps);
                             out.push(r);
                         }

@@ -184,12 +184,28 @@ impl Engine {
         }
     }
 
+    /// Prepares the engine for another episode of the same configuration, as if new: cheaper
+    /// than [`Engine::new`] because the odometry keeps its cached transforms (batch mode reuses
+    /// one engine per worker thread).
+    pub fn reset(&mut self, setup: &EpisodeSetup) {
+        self.setup = *setup;
+        self.automaton = Automaton::new(self.config.scheme, setup.automaton_seed);
+        self.odometry.reset(setup.start, (0, 0));
+        self.distance = dist(setup.goal, setup.start.x, setup.start.y);
+        self.action = 0;
+        self.steps = 0;
+        self.stalls = 0;
+        self.last_action = 0;
+        self.last_beta = 0.0;
+        self.last_ticks = (0, 0);
+        self.last_stalled = false;
+        self.done = None;
+    }
+
     /// Begins the episode with the encoders reading `ticks` (left, right); returns the first
     /// motion (drawn by Eq. 11 from the uniform vector).
     pub fn start(&mut self, ticks: (i32, i32)) -> Motion {
-        self.odometry = Odometry::new(self.config.geometry, self.setup.start, ticks);
-        self.odometry
-            .warm(&self.config.actions.map(|m| (m.left, m.right)));
+        self.odometry.reset(self.setup.start, ticks);
         self.last_ticks = ticks;
         self.action = self.automaton.select();
         self.config.actions[self.action]
@@ -422,6 +438,24 @@ mod tests {
         assert!(matches!(e.advance((0, 0), true), Next::Move(_)));
         assert!(matches!(e.advance((0, 0), true), Next::Move(_)));
         assert_eq!(e.advance((0, 0), true), Next::Done(Outcome::Stalled));
+    }
+
+    #[test]
+    fn reset_is_as_good_as_new() {
+        let config = Experiment::preset(1).unwrap().engine_config();
+        let mut reused = Engine::new(&config, &setup([5.0, 40.0]));
+        let first = reused.start((0, 0));
+        let _ = drive(&mut reused, first, 10_000);
+        let other = EpisodeSetup {
+            goal: [-20.0, -30.0],
+            automaton_seed: 77,
+            ..setup([0.0, 0.0])
+        };
+        reused.reset(&other);
+        let mut fresh = Engine::new(&config, &other);
+        let (a, b) = (reused.start((0, 0)), fresh.start((0, 0)));
+        assert_eq!(a, b);
+        assert_eq!(drive(&mut reused, a, 10_000), drive(&mut fresh, b, 10_000));
     }
 
     #[test]

@@ -98,6 +98,13 @@ impl Odometry {
         }
     }
 
+    /// Moves to `start` with the encoders reading `ticks`, keeping the transform cache (the
+    /// geometry and the actions are the same from one episode to the next).
+    pub fn reset(&mut self, start: Pose, ticks: (i32, i32)) {
+        self.pose = Isometry2::new(Vector2::new(start.x, start.y), start.theta);
+        self.last = ticks;
+    }
+
     /// Pre-fills the cache with the given tick deltas (left, right), e.g. the six actions, so
     /// that the first steps of an episode are as cheap as the rest.
     pub fn warm(&mut self, deltas: &[(i32, i32)]) {
