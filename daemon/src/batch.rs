@@ -234,8 +234,12 @@ impl BatchRun {
     }
 }
 
+/// The most worker threads a batch starts.
+pub const MAX_THREADS: usize = 1024;
+
 /// Runs episodes `0..episodes` of `exp` seeded with `seed` on `threads` worker threads
-/// (at least one). `progress` is updated as episodes finish.
+/// (at least one, at most [`MAX_THREADS`]; if the OS refuses some, the others do their share).
+/// `progress` is updated as episodes finish.
 pub fn run(
     exp: &Experiment,
     seed: u64,
@@ -245,52 +249,65 @@ pub fn run(
 ) -> Result<BatchRun, BatchError> {
     let world = base_world(exp)?;
     let config = exp.engine_config();
-    let threads = threads.clamp(1, episodes.max(1) as usize);
-    let next = AtomicU32::new(0);
-    // Small chunks balance the load (episode lengths vary a hundredfold); the atomic is touched
-    // once per chunk, not per episode.
-    const CHUNK: u32 = 16;
+    let threads = threads.clamp(1, (episodes.max(1) as usize).min(MAX_THREADS));
+    // u64: workers keep adding after the end, which must not wrap around to episode 0.
+    let next = AtomicU64::new(0);
+    let work = || {
+        // Small chunks balance the load (episode lengths vary a hundredfold); the atomic is
+        // touched once per chunk, not per episode.
+        const CHUNK: u64 = 16;
+        let mut out = Vec::new();
+        let mut worker: Option<Worker<'_>> = None;
+        loop {
+            let first = next.fetch_add(CHUNK, Ordering::Relaxed);
+            if first >= u64::from(episodes) {
+                break;
+            }
+            let last = (first + CHUNK).min(u64::from(episodes));
+            let mut steps = 0u64;
+            // In range: first < last ≤ episodes ≤ u32::MAX.
+            for i in first as u32..last as u32 {
+                let episode = exp.episode(seed, i);
+                let w = worker.get_or_insert_with(|| Worker::new(&world, &config, &episode));
+                let r = w.run(&episode);
+                steps += u64::from(r.steps);
+                out.push(r);
+            }
+            progress.steps.fetch_add(steps, Ordering::Relaxed);
+            progress
+                .episodes
+                .fetch_add((last - first) as u32, Ordering::Relaxed);
+        }
+        out
+    };
     let started = Instant::now();
-    let mut results: Vec<EpisodeResult> = std::thread::scope(|scope| {
+    let (mut results, used): (Vec<EpisodeResult>, usize) = std::thread::scope(|scope| {
+        // A thread the OS refuses is simply not used: the others share its episodes.
         let workers: Vec<_> = (0..threads)
-            .map(|_| {
-                scope.spawn(|| {
-                    let mut out = Vec::new();
-                    let mut worker: Option<Worker<'_>> = None;
-                    loop {
-                        let first = next.fetch_add(CHUNK, Ordering::Relaxed);
-                        if first >= episodes {
-                            break;
-                        }
-                        let mut steps = 0u64;
-                        let last = first.saturating_add(CHUNK).min(episodes);
-                        for i in first..last {
-                            let episode = exp.episode(seed, i);
-                            let w = worker
-                                .get_or_insert_with(|| Worker::new(&world, &config, &episode));
-                            let r = w.run(&episode);
-                            steps += u64::from(r.steps);
-                            out.push(r);
-                        }
-                        progress.steps.fetch_add(steps, Ordering::Relaxed);
-                        progress.episodes.fetch_add(last - first, Ordering::Relaxed);
-                    }
-                    out
-                })
+            .filter_map(|k| {
+                std::thread::Builder::new()
+                    .name(format!("lad-batch-{k}"))
+                    .spawn_scoped(scope, work)
+                    .ok()
             })
             .collect();
+        if workers.is_empty() {
+            return (work(), 1);
+        }
+        let used = workers.len();
         // A worker can only fail by panicking, which would be a bug; propagate it as such.
-        workers
+        let results = workers
             .into_iter()
             .flat_map(|w| w.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
-            .collect()
+            .collect();
+        (results, used)
     });
     let wall = started.elapsed();
     results.sort_unstable_by_key(|r| r.episode);
     Ok(BatchRun {
         results,
         wall,
-        threads,
+        threads: used,
     })
 }
 

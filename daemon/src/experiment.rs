@@ -53,6 +53,9 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
+/// The largest coordinate an experiment may use (cm).
+pub const MAX_COORD: f64 = 1e6;
+
 /// How many presets there are.
 pub const PRESETS: u8 = 5;
 
@@ -358,6 +361,30 @@ impl Experiment {
         let s = self.start;
         if !(s.x.is_finite() && s.y.is_finite() && s.theta.is_finite()) {
             return Err(invalid("start", "use finite numbers [x, y, θ]"));
+        }
+        // Coordinates beyond 10 km would overflow the goal draw's range arithmetic long before
+        // they mean anything for a LEGO robot.
+        let far = |v: f64| v.abs() > MAX_COORD;
+        if far(s.x) || far(s.y) {
+            return Err(invalid(
+                "start",
+                format!("use coordinates within ±{MAX_COORD} cm"),
+            ));
+        }
+        match self.goal {
+            Goal::Fixed(p) if far(p[0]) || far(p[1]) => {
+                return Err(invalid(
+                    "goal.fixed",
+                    format!("use coordinates within ±{MAX_COORD} cm"),
+                ))
+            }
+            Goal::Region { x, y, .. } if x.iter().chain(&y).any(|&v| far(v)) => {
+                return Err(invalid(
+                    "goal.x",
+                    format!("use goal.x and goal.y within ±{MAX_COORD} cm"),
+                ))
+            }
+            _ => {}
         }
         match self.goal {
             Goal::Fixed(p) => {
@@ -873,6 +900,7 @@ min_distance = 40
         assert!(err("[actions]\ntable = [[1, 1]]").contains("`actions.table`"));
         assert!(err("[goal]\nfixed = [0.5, 0]").contains("`goal.fixed`"));
         assert!(err("stall_limit = 0").contains("`stall_limit`"));
+        assert!(err("[goal]\nx = [-1e308, 1e308]").contains("`goal.x`"));
         assert!(matches!(
             Experiment::from_arg("7"),
             Err(ExperimentError::UnknownPreset(_))

@@ -43,9 +43,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if threads == 0 {
         anyhow::bail!("--threads 0: use at least 1 worker thread");
     }
-    if args.episodes == 0 {
-        anyhow::bail!("--episodes 0: use at least 1 episode");
-    }
+    check_episodes(args.episodes)?;
     prepare_dir(&args.out)?;
     let (run, summary) = run_with_progress(&exp, seed, args.episodes, threads)?;
     write_outputs(&args.out, &exp, seed, &run, &summary)?;
@@ -63,6 +61,21 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         args.out.display()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// The most episodes one run accepts: every result is kept in memory and written to
+/// `episodes.jsonl` (≈ 60 bytes each).
+pub const MAX_EPISODES: u32 = 10_000_000;
+
+/// Checks `--episodes`.
+pub fn check_episodes(episodes: u32) -> anyhow::Result<()> {
+    if episodes == 0 {
+        anyhow::bail!("--episodes 0: use at least 1 episode");
+    }
+    if episodes > MAX_EPISODES {
+        anyhow::bail!("--episodes {episodes}: use at most {MAX_EPISODES} per run (split larger runs by --seed)");
+    }
+    Ok(())
 }
 
 /// All available cores (1 if unknown).

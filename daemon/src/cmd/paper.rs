@@ -2,7 +2,8 @@
 //! like its Figures 6–9 and the comparison it only gives in words.
 
 use super::batch::{
-    default_threads, prepare_dir, run_with_progress, write, write_outputs, DEFAULT_SEED,
+    check_episodes, default_threads, prepare_dir, run_with_progress, write, write_outputs,
+    DEFAULT_SEED,
 };
 use anyhow::Context;
 use lad::automaton::Scheme;
@@ -54,9 +55,7 @@ fn representative(run: &BatchRun, summary: &Summary) -> u32 {
 
 /// Runs all five experiments and writes `paper.md` and the pictures.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    if args.episodes == 0 {
-        anyhow::bail!("--episodes 0: use at least 1 episode per experiment");
-    }
+    check_episodes(args.episodes)?;
     let threads = args.threads.unwrap_or_else(default_threads).max(1);
     prepare_dir(&args.out)?;
     let mut rows = Vec::new();
