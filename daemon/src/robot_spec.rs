@@ -1,16 +1,19 @@
 //! `--robot` values, and opening the link they name.
 //!
-//! `sim` and `sim:WORLD.toml` start the emulator (`sim-device`) as a child process on a fresh
+//! `sim` and `sim:WORLD.toml` start the emulator (the `sim-device` library) on a fresh
 //! pseudo-terminal and connect to it exactly as to a USB-serial robot; `serial:PATH[@BAUD]`
 //! opens a serial device. Either way the result is a protocol [`Client`] over a real serial
 //! port, so every `lad` command exercises the same stack a real robot uses.
 
-use std::io::{BufRead, BufReader};
+use std::io::Write;
+use std::os::fd::AsFd;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::str::FromStr;
 
 use lad_protocol::client::Client;
+use lad_protocol::device::Dispatcher;
+use sim_device::pty::{Pty, PtyError, ServeEnd};
+use sim_device::{Noise, Sim, SimRobot};
 use lad_protocol::host::LinkConfig;
 use thiserror::Error;
 use tokio_serial::{SerialPort, SerialPortBuilderExt, SerialStream};
@@ -64,11 +67,11 @@ pub enum RobotError {
         /// Why.
         source: tokio_serial::Error,
     },
-    /// The emulator binary is missing.
-    #[error("cannot find the sim-device binary (looked next to lad and on PATH): build it with `cargo build --workspace`, or set LAD_SIM_DEVICE")]
-    NoEmulator,
+    /// The world file is invalid (the message names the file and key).
+    #[error("{0}")]
+    World(String),
     /// The emulator failed to start.
-    #[error("sim-device did not start: {0}")]
+    #[error("the emulator did not start: {0}")]
     EmulatorStart(String),
 }
 
@@ -106,102 +109,69 @@ pub struct SimOptions {
     pub time_scale: f64,
     /// `--seed` for the emulator's noise.
     pub seed: u64,
-    /// `--noise`.
-    pub noise: Option<String>,
+    /// Override the world's noise.
+    pub noise: Option<Noise>,
     /// `--truth-log FILE`.
     pub truth_log: Option<PathBuf>,
-    /// Further arguments passed through verbatim (tests use `--link`, `--once`).
-    pub extra_args: Vec<String>,
 }
 
 impl Default for SimOptions {
     fn default() -> Self {
-        SimOptions { time_scale: 1.0, seed: 1, noise: None, truth_log: None, extra_args: Vec::new() }
+        SimOptions { time_scale: 1.0, seed: 1, noise: None, truth_log: None }
     }
 }
 
-/// A running `sim-device`, killed when dropped.
+/// The emulator, serving on a fresh pty from a thread of this process; stopped when dropped.
+///
+/// It is the same code as the `sim-device` binary (the `sim_device` library's `serve` loop),
+/// reached through a real pseudo-terminal and the real serial stack, so `--robot sim` needs no
+/// second executable and tests nothing less than a USB-serial robot would.
 #[derive(Debug)]
 pub struct Emulator {
-    child: Child,
     /// The pty the emulator serves.
     pub pty: PathBuf,
-}
-
-impl Emulator {
-    /// The emulator's process id (tests kill it to simulate an unplugged robot).
-    pub fn pid(&self) -> u32 {
-        self.child.id()
-    }
-
-    /// Wait for the emulator to exit by itself (`--once`), returning its exit status.
-    pub fn wait(&mut self) -> std::io::Result<std::process::ExitStatus> {
-        self.child.wait()
-    }
+    wake: Option<std::io::PipeWriter>,
+    thread: Option<std::thread::JoinHandle<Result<ServeEnd, PtyError>>>,
 }
 
 impl Drop for Emulator {
     fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// Find the `sim-device` executable: `$LAD_SIM_DEVICE`, next to this executable (or one level
-/// up, for test binaries in `target/*/deps`), then `PATH`.
-pub fn find_sim_device() -> Option<PathBuf> {
-    if let Some(p) = std::env::var_os("LAD_SIM_DEVICE") {
-        return Some(p.into());
-    }
-    let exe = std::env::current_exe().ok()?;
-    for dir in exe.ancestors().skip(1).take(2) {
-        let candidate = dir.join("sim-device");
-        if candidate.is_file() {
-            return Some(candidate);
+        if let Some(mut w) = self.wake.take() {
+            let _ = w.write_all(b"x");
+        }
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
         }
     }
-    let path = std::env::var_os("PATH")?;
-    std::env::split_paths(&path).map(|d| d.join("sim-device")).find(|p| p.is_file())
 }
 
 impl Emulator {
-    /// Start `sim-device` on a new pty and wait for it to announce the pty's path.
+    /// Start the emulator on a new pty, with a world file or the canonical empty world.
     pub fn start(world: Option<&Path>, opts: &SimOptions) -> Result<Emulator, RobotError> {
-        let bin = find_sim_device().ok_or(RobotError::NoEmulator)?;
-        let mut cmd = Command::new(&bin);
-        cmd.arg("--time-scale").arg(opts.time_scale.to_string()).arg("--seed").arg(opts.seed.to_string());
-        if let Some(w) = world {
-            cmd.arg("--world").arg(w);
+        let mut w = match world {
+            Some(p) => sim_device::world::load(p).map_err(|e| RobotError::World(e.to_string()))?,
+            None => sim_device::World::default(),
+        };
+        if let Some(noise) = opts.noise {
+            w.noise = noise;
         }
-        if let Some(n) = &opts.noise {
-            cmd.arg("--noise").arg(n);
+        let mut robot = SimRobot::new(Sim::new(w, opts.seed), opts.time_scale);
+        if let Some(path) = &opts.truth_log {
+            let f = std::fs::File::create(path)
+                .map_err(|e| RobotError::EmulatorStart(format!("cannot create the truth log {}: {e}", path.display())))?;
+            robot = robot.with_truth_log(Box::new(std::io::BufWriter::new(f)));
         }
-        if let Some(t) = &opts.truth_log {
-            cmd.arg("--truth-log").arg(t);
-        }
-        cmd.args(&opts.extra_args);
-        // Its own process group: a Ctrl-C at the terminal reaches lad, which stops the motors
-        // through the protocol and then ends the emulator, instead of both dying at once.
-        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
-        cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
-        let mut child = cmd.spawn().map_err(|e| RobotError::EmulatorStart(format!("{}: {e}", bin.display())))?;
-        let stdout = child.stdout.take().ok_or_else(|| RobotError::EmulatorStart("no stdout".into()))?;
-        let mut line = String::new();
-        let read = BufReader::new(stdout).read_line(&mut line);
-        match (read, line.strip_prefix("pty: ")) {
-            (Ok(_), Some(path)) => Ok(Emulator { child, pty: PathBuf::from(path.trim_end()) }),
-            _ => {
-                // It exited or printed something else: its stderr says why.
-                let _ = child.kill();
-                let mut err = String::new();
-                if let Some(e) = child.stderr.take() {
-                    let _ = BufReader::new(e).read_line(&mut err);
-                }
-                let _ = child.wait();
-                let why = if err.trim().is_empty() { line.trim().to_string() } else { err.trim().to_string() };
-                Err(RobotError::EmulatorStart(why))
-            }
-        }
+        let mut pty = Pty::open().map_err(|e| RobotError::EmulatorStart(e.to_string()))?;
+        let path = pty.path().to_owned();
+        let (wake_rx, wake_tx) = std::io::pipe().map_err(|e| RobotError::EmulatorStart(format!("cannot create a pipe: {e}")))?;
+        let thread = std::thread::Builder::new()
+            .name("sim-device".into())
+            .spawn(move || {
+                let mut dispatcher = Dispatcher::new();
+                sim_device::pty::serve(&mut pty, &mut dispatcher, &mut robot, false, Some(wake_rx.as_fd()))
+            })
+            .map_err(|e| RobotError::EmulatorStart(format!("cannot start the emulator thread: {e}")))?;
+        Ok(Emulator { pty: path, wake: Some(wake_tx), thread: Some(thread) })
     }
 }
 

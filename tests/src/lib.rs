@@ -1,10 +1,13 @@
 //! Helpers shared by the end-to-end tests: locating the workspace's binaries and starting them.
 //!
-//! These tests need the binaries built, which `cargo test --workspace` does before running any
-//! test. They start real processes on real pseudo-terminals and talk through the real serial
-//! stack (`tokio-serial`), exactly like a user's `lad` talking to a USB-serial robot.
+//! These tests need the binaries built and fresh, which `cargo test --workspace` guarantees
+//! (it builds every package's binaries before running any test). They start real processes on
+//! real pseudo-terminals and talk through the real serial stack (`tokio-serial`), exactly like
+//! a user's `lad` talking to a USB-serial robot.
 
+use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
 
 pub use lad::robot_spec::{open_serial, Emulator, SimOptions};
 
@@ -20,9 +23,44 @@ pub fn bin(name: &str) -> PathBuf {
     panic!("binary {name} not found next to {}: run the tests with `cargo test --workspace`", exe.display());
 }
 
-/// Start `sim-device` with the given options.
-pub fn emulator(opts: SimOptions) -> Emulator {
-    Emulator::start(None, &opts).expect("sim-device starts")
+/// A `sim-device` process, killed when dropped.
+pub struct SimDevice {
+    child: Child,
+    /// The pty it announced on its first line.
+    pub pty: PathBuf,
+}
+
+impl SimDevice {
+    /// Start the real `sim-device` binary with `args` and read its `pty: PATH` line.
+    pub fn spawn(args: &[&str]) -> SimDevice {
+        let mut child = Command::new(bin("sim-device"))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("sim-device starts");
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().expect("stdout")).read_line(&mut line).expect("first line");
+        let pty = line.strip_prefix("pty: ").unwrap_or_else(|| panic!("first line was {line:?}")).trim_end().into();
+        SimDevice { child, pty }
+    }
+
+    /// The process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Wait for it to exit by itself.
+    pub fn wait(&mut self) -> std::process::ExitStatus {
+        self.child.wait().expect("wait for sim-device")
+    }
+}
+
+impl Drop for SimDevice {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }
 
 /// A current-thread tokio runtime for a test.
@@ -30,7 +68,7 @@ pub fn runtime() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_current_thread().enable_all().build().expect("runtime")
 }
 
-/// A fresh temporary directory under the target directory (removed at the start of each use,
+/// A fresh temporary directory under the target directory (emptied at the start of each use,
 /// kept afterwards for inspection).
 pub fn temp_dir(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");

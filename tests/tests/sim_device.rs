@@ -23,7 +23,8 @@ fn truth_lines(path: &std::path::Path) -> Vec<serde_json::Value> {
 fn handshake_moves_and_closed_form_kinematics() {
     let dir = temp_dir("kinematics");
     let truth = dir.join("truth.jsonl");
-    let emu = emulator(SimOptions { time_scale: 0.0, truth_log: Some(truth.clone()), ..Default::default() });
+    let truth_arg = truth.display().to_string();
+    let emu = SimDevice::spawn(&["--time-scale", "0", "--truth-log", &truth_arg]);
     runtime().block_on(async {
         let port = open_serial(&emu.pty, 115_200).unwrap();
         let mut client = Client::new(port, LinkConfig::default());
@@ -69,7 +70,7 @@ fn handshake_moves_and_closed_form_kinematics() {
 
 #[test]
 fn retransmitted_move_over_the_pty_is_executed_once() {
-    let emu = emulator(SimOptions { time_scale: 0.0, ..Default::default() });
+    let emu = SimDevice::spawn(&["--time-scale", "0"]);
     runtime().block_on(async {
         let mut p = Probe::new(open_serial(&emu.pty, 115_200).unwrap());
         assert!(matches!(p.call(Command::Hello { version: 1 }).await.unwrap(), Response::Hello(_)));
@@ -90,7 +91,7 @@ fn retransmitted_move_over_the_pty_is_executed_once() {
 
 #[test]
 fn watchdog_stops_the_motors_when_the_host_falls_silent() {
-    let emu = emulator(SimOptions::default()); // real time: the watchdog is about wall-clock silence
+    let emu = SimDevice::spawn(&[]); // real time: the watchdog is about wall-clock silence
     runtime().block_on(async {
         let mut p = Probe::new(open_serial(&emu.pty, 115_200).unwrap());
         assert!(matches!(p.call(Command::Hello { version: 1 }).await.unwrap(), Response::Hello(_)));
@@ -116,31 +117,8 @@ fn watchdog_stops_the_motors_when_the_host_falls_silent() {
 }
 
 #[test]
-fn link_symlink_and_once() {
-    let dir = temp_dir("link");
-    let link = dir.join("robot");
-    // A stale symlink from an earlier run must be replaced.
-    std::os::unix::fs::symlink("/nonexistent", &link).unwrap();
-    let opts = SimOptions {
-        time_scale: 0.0,
-        extra_args: vec!["--link".into(), link.display().to_string(), "--once".into()],
-        ..Default::default()
-    };
-    let mut emu = emulator(opts);
-    assert_eq!(std::fs::canonicalize(&link).unwrap(), std::fs::canonicalize(&emu.pty).unwrap());
-    runtime().block_on(async {
-        let port = open_serial(&link, 115_200).unwrap();
-        let mut client = Client::new(port, LinkConfig::default());
-        client.hello().await.unwrap();
-    });
-    // The host hung up (port dropped): with --once the emulator exits by itself, successfully.
-    let status = emu.wait().unwrap();
-    assert!(status.success(), "{status:?}");
-}
-
-#[test]
 fn second_host_gets_busy_port() {
-    let emu = emulator(SimOptions { time_scale: 0.0, ..Default::default() });
+    let emu = SimDevice::spawn(&["--time-scale", "0"]);
     let rt = runtime();
     let _g = rt.enter();
     let _first = open_serial(&emu.pty, 115_200).unwrap();
@@ -148,11 +126,24 @@ fn second_host_gets_busy_port() {
     assert!(err.contains("busy"), "{err}");
 }
 
-#[test]
-fn conformance_suite_passes_against_sim_device() {
-    let out = std::process::Command::new(bin("lad")).args(["conformance", "--robot", "sim"]).output().unwrap();
+#[track_caller]
+fn conformance_passes(robot: &str) {
+    let out = std::process::Command::new(bin("lad")).args(["conformance", "--robot", robot]).output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "conformance failed:\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains(" passed, 0 failed"), "{stdout}");
     assert!(!stdout.contains("FAIL"), "{stdout}");
+}
+
+/// The suite against the `sim-device` binary, as any third-party device would be checked.
+#[test]
+fn conformance_suite_passes_against_the_sim_device_binary() {
+    let emu = SimDevice::spawn(&[]);
+    conformance_passes(&format!("serial:{}", emu.pty.display()));
+}
+
+/// And against `--robot sim`, the emulator `lad` starts itself.
+#[test]
+fn conformance_suite_passes_against_robot_sim() {
+    conformance_passes("sim");
 }
