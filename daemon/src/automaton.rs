@@ -663,6 +663,27 @@ mod tests {
         );
     }
 
+    #[test]
+    fn l_r_epsilon_p_is_near_optimal() {
+        // L_R-εP (b = εa, ε = 0.1, a = 0.02) is ε-optimal: for small a the vector concentrates
+        // on the best action. After 20k steps p_best averages ≈ 0.95 over runs; 0.7 is a wide
+        // margin, and the seeds are fixed.
+        let mean_best: f64 = (0..40)
+            .map(|seed| {
+                let mut la = Automaton::new(Scheme::P { a: 0.02, b: 0.002 }, seed);
+                let mut env = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x5555);
+                for _ in 0..20_000 {
+                    let i = la.select();
+                    let penalised = uniform(&mut env) < PENALTIES[i];
+                    la.update(i, f64::from(u8::from(penalised)));
+                }
+                la.probabilities()[2]
+            })
+            .sum::<f64>()
+            / 40.0;
+        assert!(mean_best > 0.7, "mean p_best = {mean_best}");
+    }
+
     fn scheme_strategy() -> impl Strategy<Value = Scheme> {
         prop_oneof![
             (0.0..=1.0f64, 0.0..=1.0f64).prop_map(|(a, b)| Scheme::P { a, b }),
