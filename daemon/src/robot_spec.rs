@@ -12,7 +12,7 @@ use std::str::FromStr;
 
 use lad_protocol::client::Client;
 use lad_protocol::device::Dispatcher;
-use sim_device::pty::{Pty, PtyError, ServeEnd};
+use lad_protocol::pty::{Pty, PtyError, ServeEnd};
 use sim_device::{Noise, Sim, SimRobot};
 use lad_protocol::host::LinkConfig;
 use thiserror::Error;
@@ -168,7 +168,7 @@ impl Emulator {
             .name("sim-device".into())
             .spawn(move || {
                 let mut dispatcher = Dispatcher::new();
-                sim_device::pty::serve(&mut pty, &mut dispatcher, &mut robot, false, Some(wake_rx.as_fd()))
+                lad_protocol::pty::serve(&mut pty, &mut dispatcher, &mut robot, false, Some(wake_rx.as_fd()))
             })
             .map_err(|e| RobotError::EmulatorStart(format!("cannot start the emulator thread: {e}")))?;
         Ok(Emulator { pty: path, wake: Some(wake_tx), thread: Some(thread) })

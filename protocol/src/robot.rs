@@ -49,6 +49,11 @@ pub trait Robot {
     /// Highest wheel speed accepted, ticks per second (the same as `info().max_speed`, but
     /// cheap: it is checked on every motion command).
     fn max_speed(&self) -> u16;
+    /// A failure the device cannot continue after (a log it cannot write, a motor controller
+    /// that stopped answering). Serve loops stop with this message. Taken once.
+    fn failure(&mut self) -> Option<String> {
+        None
+    }
     /// When the current motion is expected to end (so a driver can sleep until then).
     /// `None` when idle or unknown.
     fn next_event_us(&self) -> Option<u64> {

@@ -87,12 +87,6 @@ impl SimRobot {
         &self.sim
     }
 
-    /// The first truth-log write error, if any (logging stops after it). The device keeps
-    /// serving; the binary decides whether that is fatal.
-    pub fn take_truth_error(&mut self) -> Option<std::io::Error> {
-        self.truth_error.take()
-    }
-
     fn fast(&self) -> bool {
         self.scale == 0.0
     }
@@ -241,6 +235,12 @@ impl Robot for SimRobot {
 
     fn max_speed(&self) -> u16 {
         self.sim.world().geometry.max_speed
+    }
+
+    /// A truth log that cannot be written ends the serve loop: results the user asked for
+    /// would silently be missing otherwise.
+    fn failure(&mut self) -> Option<String> {
+        self.truth_error.take().map(|e| format!("cannot write the truth log: {e}"))
     }
 
     fn next_event_us(&self) -> Option<u64> {

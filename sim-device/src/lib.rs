@@ -4,11 +4,10 @@
 //! - [`physics`]: the pure simulation ([`Sim`]), used by `sim-device` and by `lad batch`.
 //! - [`world`]: the TOML world file (geometry, obstacles, bounds, noise, start pose).
 //! - [`device`]: [`SimRobot`], the simulation behind the protocol's `Robot` trait.
-//! - [`pty`]: the pseudo-terminal the binary serves on.
+//! The binary serves on a pseudo-terminal with `lad_protocol::pty`.
 
 pub mod device;
 pub mod physics;
-pub mod pty;
 pub mod world;
 
 pub use device::SimRobot;

@@ -13,7 +13,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use lad_protocol::device::Dispatcher;
 use nix::sys::signal::{SigSet, Signal};
-use sim_device::pty::{self, Pty};
+use lad_protocol::pty::{self, Pty};
 use sim_device::{world, Noise, Sim, SimRobot, World};
 
 /// The emulated lad robot: Eq. 9 physics served over the lad protocol on a pseudo-terminal.

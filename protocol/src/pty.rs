@@ -1,4 +1,6 @@
-//! The pseudo-terminal the device serves on, and the serve loop.
+//! Serving the protocol on a pseudo-terminal (feature `pty`, Unix): any [`Robot`] becomes a
+//! device a host reaches exactly as it reaches a USB-serial robot. `sim-device` and
+//! `nxt-bridge` both serve this way.
 //!
 //! A host opens the slave side (its path is printed as `pty: <path>`) exactly as it would open
 //! a USB-serial robot. The device keeps the master, and also keeps its own copy of the slave
@@ -13,7 +15,8 @@ use std::os::fd::{AsFd, BorrowedFd, OwnedFd};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use lad_protocol::device::Dispatcher;
+use crate::device::Dispatcher;
+use crate::robot::Robot;
 use nix::errno::Errno;
 use nix::fcntl::{fcntl, FcntlArg, OFlag};
 #[cfg(not(any(target_os = "linux", target_os = "android")))]
@@ -21,7 +24,6 @@ use nix::poll::{poll, PollTimeout};
 use nix::poll::{PollFd, PollFlags};
 use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
 
-use crate::device::SimRobot;
 
 /// Why the pty could not be set up or served.
 #[derive(Debug, thiserror::Error)]
@@ -46,9 +48,9 @@ pub enum PtyError {
     /// Reading from or writing to the master failed unexpectedly.
     #[error("pseudo-terminal I/O failed: {0}")]
     Io(Errno),
-    /// The truth log could not be written.
-    #[error("cannot write the truth log: {0}")]
-    TruthLog(io::Error),
+    /// The robot reported a failure it cannot continue after ([`Robot::failure`]).
+    #[error("{0}")]
+    Robot(String),
 }
 
 /// A pty pair: the master the device talks through and, while held, a copy of the slave.
@@ -188,10 +190,10 @@ const MAX_QUEUED: usize = 1 << 20;
 ///
 /// poll(2) waits on the master (and on `wake`) with a timeout equal to the dispatcher's next
 /// deadline (a watchdog trip or a `Move` ending), so the loop sleeps exactly as long as it may.
-pub fn serve(
+pub fn serve<R: Robot>(
     pty: &mut Pty,
     dispatcher: &mut Dispatcher,
-    robot: &mut SimRobot,
+    robot: &mut R,
     once: bool,
     wake: Option<BorrowedFd<'_>>,
 ) -> Result<ServeEnd, PtyError> {
@@ -208,8 +210,8 @@ pub fn serve(
     loop {
         let t = now();
         dispatcher.poll(t, robot, &mut |f| enqueue(&mut queue, f));
-        if let Some(e) = robot.take_truth_error() {
-            return Err(PtyError::TruthLog(e));
+        if let Some(e) = robot.failure() {
+            return Err(PtyError::Robot(e));
         }
         if flush(pty, &mut queue)?.is_none() && !pty.holds_slave() {
             dispatcher.disconnect(now(), robot);
