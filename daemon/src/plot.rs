@@ -95,6 +95,52 @@ fn escape(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
+/// A bounding box of finite points.
+#[derive(Clone, Copy)]
+struct Bounds {
+    lo: [f64; 2],
+    hi: [f64; 2],
+}
+
+impl Default for Bounds {
+    fn default() -> Self {
+        Bounds {
+            lo: [f64::INFINITY; 2],
+            hi: [f64::NEG_INFINITY; 2],
+        }
+    }
+}
+
+impl Bounds {
+    fn add(&mut self, x: f64, y: f64) {
+        if x.is_finite() && y.is_finite() {
+            self.lo = [self.lo[0].min(x), self.lo[1].min(y)];
+            self.hi = [self.hi[0].max(x), self.hi[1].max(y)];
+        }
+    }
+    fn is_empty(&self) -> bool {
+        self.lo[0] > self.hi[0]
+    }
+    /// The larger side (0 when empty).
+    fn span(&self) -> f64 {
+        if self.is_empty() {
+            0.0
+        } else {
+            (self.hi[0] - self.lo[0]).max(self.hi[1] - self.lo[1])
+        }
+    }
+    fn centre(&self) -> (f64, f64) {
+        if self.is_empty() {
+            (0.0, 0.0)
+        } else {
+            (
+                0.5 * (self.lo[0] + self.hi[0]),
+                0.5 * (self.lo[1] + self.hi[1]),
+            )
+        }
+    }
+}
+
 /// A linear map from data ranges onto the plot area.
 struct Frame {
     x0: f64,
@@ -199,32 +245,29 @@ fn polyline(out: &mut String, frame: &Frame, pts: impl Iterator<Item = [f64; 2]>
 /// The paper-style trajectory picture: axes in cm with equal scales.
 pub fn trajectory_svg(t: &Trajectory<'_>) -> String {
     let start = [t.start.x, t.start.y];
-    // Bounds: everything drawn, padded, then made square so a circle looks like a circle.
-    let mut xs = vec![start[0], t.goal[0]];
-    let mut ys = vec![start[1], t.goal[1]];
-    for p in t.path.iter().chain(t.true_path.unwrap_or(&[])) {
-        xs.push(p[0]);
-        ys.push(p[1]);
-    }
-    for d in t.obstacles {
-        xs.extend([d.x - d.r, d.x + d.r]);
-        ys.extend([d.y - d.r, d.y + d.r]);
-    }
-    let fin = |v: &Vec<f64>| {
-        let v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
-        let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        if lo.is_finite() {
-            (lo, hi)
-        } else {
-            (-1.0, 1.0)
-        }
-    };
-    let (xlo, xhi) = fin(&xs);
-    let (ylo, yhi) = fin(&ys);
     let pad = t.robot_radius.max(t.tolerance).max(2.0) + 3.0;
-    let span = (xhi - xlo).max(yhi - ylo) + 2.0 * pad;
-    let (cx, cy) = (0.5 * (xlo + xhi), 0.5 * (ylo + yhi));
+    // The essentials (start, goal, obstacles) are always in view.
+    let mut core = Bounds::default();
+    core.add(start[0], start[1]);
+    core.add(t.goal[0], t.goal[1]);
+    for d in t.obstacles {
+        core.add(d.x - d.r, d.y - d.r);
+        core.add(d.x + d.r, d.y + d.r);
+    }
+    let mut all = core;
+    for p in t.path.iter().chain(t.true_path.unwrap_or(&[])) {
+        all.add(p[0], p[1]);
+    }
+    // A run that wanders off (L_RI locked onto "forward" drives away for metres) would shrink
+    // the goal to a dot; crop the view to a window around the essentials instead, and say so.
+    let limit = (3.0 * core.span()).max(120.0);
+    let cropped = all.span() > limit;
+    let (view, span) = if cropped {
+        (core, limit)
+    } else {
+        (all, all.span() + 2.0 * pad)
+    };
+    let (cx, cy) = view.centre();
     let frame = Frame {
         x0: cx - 0.5 * span,
         x1: cx + 0.5 * span,
@@ -314,6 +357,22 @@ pub fn trajectory_svg(t: &Trajectory<'_>) -> String {
             LEFT + 34.0,
             LEFT + 40.0,
             y + 4.0
+        );
+    }
+    if cropped {
+        let outside = t
+            .path
+            .iter()
+            .filter(|p| {
+                !(frame.x0..=frame.x1).contains(&p[0]) || !(frame.y0..=frame.y1).contains(&p[1])
+            })
+            .count();
+        let _ = writeln!(
+            out,
+            r##"<text x="{:.1}" y="{:.1}" font-size="12" text-anchor="end" fill="#c00">the path leaves the view ({outside} of {} steps outside)</text>"##,
+            W - RIGHT - 8.0,
+            H - BOTTOM - 10.0,
+            t.path.len()
         );
     }
     let _ = writeln!(
@@ -492,6 +551,25 @@ mod tests {
         let h = histogram_svg("h", "steps", &[1.0, 2.0, 2.0, 100.0], 10);
         well_formed(&h);
         assert_eq!(h.matches(r##"fill="#0072B2""##).count(), 2);
+    }
+
+    #[test]
+    fn a_runaway_path_is_cropped_around_start_and_goal() {
+        let path: Vec<[f64; 2]> = (1..=5000).map(|k| [0.0, 2.2 * f64::from(k)]).collect();
+        let svg = trajectory_svg(&Trajectory {
+            title: "runaway",
+            start: Pose::default(),
+            path: &path,
+            true_path: None,
+            goal: [30.0, -20.0],
+            tolerance: 2.0,
+            obstacles: &[],
+            robot_radius: 7.0,
+        });
+        well_formed(&svg);
+        assert!(svg.contains("the path leaves the view"));
+        // Ticks stay at the scale of the field, not of 110 m.
+        assert!(svg.contains(">20<") && !svg.contains(">1000<"));
     }
 
     #[test]

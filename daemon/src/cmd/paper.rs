@@ -38,9 +38,15 @@ struct Row {
     representative: u32,
 }
 
-/// The episode whose step count is closest to the median of the reached episodes (the first
-/// such, for determinism); episode 0 if none reached the goal.
+/// A typical episode: when most episodes reach the goal, the reached one whose step count is
+/// closest to their median (the first such, for determinism); when most fail, the first that
+/// gave up (or stalled), which shows *how* they fail.
 fn representative(run: &BatchRun, summary: &Summary) -> u32 {
+    if summary.success_rate < 0.5 {
+        if let Some(r) = run.results.iter().find(|r| r.outcome != Outcome::Reached) {
+            return r.episode;
+        }
+    }
     let target = summary.steps_reached.median;
     run.results
         .iter()
@@ -228,7 +234,8 @@ fn paper_md(rows: &[Row], s_lrp: &Summary, seed: u64, episodes: u32) -> String {
     let _ = writeln!(md, "\n## Pictures\n");
     let _ = writeln!(
         md,
-        "One representative episode per experiment (the reached episode whose step count is closest to the median): \
+        "One typical episode per experiment (when most episodes reach the goal, the reached one whose step count is \
+         closest to the median; when most fail, the first failure): \
          the odometry path (solid) over the true path from the physics (dashed; identical with noise off, except \
          for sub-tick contact positions), start, goal with its tolerance circle, obstacles.\n"
     );
