@@ -492,6 +492,30 @@ mod tests {
     }
 
     #[test]
+    fn noisy_world_file_is_reproducible_and_odometry_drifts() {
+        let dir = std::env::temp_dir().join(format!("lad-batch-world-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("world.toml"), "noise = \"realistic\"\n").unwrap();
+        std::fs::write(dir.join("exp.toml"), "base = 1\nworld = \"world.toml\"\n").unwrap();
+        let exp = Experiment::load(&dir.join("exp.toml")).unwrap();
+        assert_eq!(exp.world.as_deref(), Some(dir.join("world.toml").as_path()));
+        let p = Progress::default();
+        let one = run(&exp, 8, 60, 1, &p).unwrap().results;
+        assert_eq!(one, run(&exp, 8, 60, 3, &p).unwrap().results);
+        let t = trace_episode(&exp, 8, 5).unwrap();
+        assert_eq!(t.result, one[5]);
+        let (r, truth) = (t.records.last().unwrap(), t.truth.last().unwrap());
+        let drift = ((r.pose.x - truth.x).powi(2) + (r.pose.y - truth.y).powi(2)).sqrt();
+        assert!(drift > 1e-3, "slip must make odometry drift, got {drift}");
+        std::fs::write(dir.join("bad.toml"), "noise = \"loud\"\n").unwrap();
+        std::fs::write(dir.join("exp2.toml"), "world = \"bad.toml\"\n").unwrap();
+        let exp2 = Experiment::load(&dir.join("exp2.toml")).unwrap();
+        let err = run(&exp2, 1, 1, 1, &p).unwrap_err().to_string();
+        assert!(err.contains("`world`") && err.contains("bad.toml"), "{err}");
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
     fn stats_nearest_rank() {
         let s = Stats::of((1..=10).map(f64::from));
         assert_eq!((s.median, s.p90, s.max, s.mean), (5.0, 9.0, 10.0, 5.5));

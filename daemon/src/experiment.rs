@@ -633,10 +633,23 @@ struct ObstaclesFile {
 }
 
 impl File {
-    fn apply(self, exp: &mut Experiment) -> Result<(), ExperimentError> {
-        if let Some(n) = self.name {
+    fn apply(mut self, exp: &mut Experiment) -> Result<(), ExperimentError> {
+        // A file that changes anything but the seed is no longer the canonical preset, and its
+        // results must not be labelled as if it were.
+        let modified = self.scheme.is_some()
+            || self.geometry.is_some()
+            || self.actions.is_some()
+            || self.start.is_some()
+            || self.goal.is_some()
+            || self.tolerance.is_some()
+            || self.max_actions.is_some()
+            || self.stall_limit.is_some()
+            || self.robot_radius.is_some()
+            || self.obstacles.is_some()
+            || self.world.is_some();
+        if let Some(n) = self.name.take() {
             exp.name = n;
-        } else if self.scheme.is_some() {
+        } else if modified {
             exp.name = format!("custom (base {})", exp.base);
         }
         exp.seed = self.seed.or(exp.seed);
