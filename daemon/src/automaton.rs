@@ -81,7 +81,9 @@ pub enum Scheme {
     /// about an action not tried lately must fade. Without the relaxation a stale, once-good
     /// estimate captures p (in experiment 1's setting fewer than 1 in 4 episodes reached the
     /// goal); with it, `resolution = 1, lambda = 1, reward_inaction = false` reaches it in
-    /// nearly all.
+    /// nearly all (mean ≈ 600 actions against L_RP's ≈ 120). The reward-inaction variant suits
+    /// stationary environments only: on the robot it stops moving p once it has committed to
+    /// an action that no longer pays, much like L_RI in experiment 2.
     Pursuit {
         /// The resolution N ≥ 1; the step is 1/(6N).
         resolution: u32,
