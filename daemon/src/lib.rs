@@ -12,4 +12,5 @@ pub mod engine;
 pub mod experiment;
 pub mod odometry;
 pub mod plot;
+pub mod resources;
 pub mod robot_spec;

@@ -16,6 +16,8 @@ struct Cli {
 enum Command {
     /// Drive a robot (real or emulated) with the learning automaton, live.
     Run(cmd::run::Args),
+    /// Measure the live loop: steps per second, step latency, bytes per step, memory.
+    Bench(cmd::bench::Args),
     /// Run the protocol's conformance checks against a device.
     Conformance(cmd::conformance::Args),
     /// Simulate many episodes in-process (no pty) and summarise them.
@@ -28,6 +30,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => cmd::run::run(args),
+        Command::Bench(args) => cmd::bench::run(args),
         Command::Conformance(args) => cmd::conformance::run(args),
         Command::Batch(args) => cmd::batch::run(args),
         Command::Paper(args) => cmd::paper::run(args),

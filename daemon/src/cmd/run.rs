@@ -108,6 +108,8 @@ struct Summary<'a> {
     steps_per_second: f64,
     step_latency_us: Stats,
     link: LinkCounters,
+    /// Peak resident memory of this `lad` process (with the in-process emulator), KiB.
+    peak_rss_kb: Option<u64>,
 }
 
 /// How a run ended.
@@ -400,6 +402,7 @@ fn finish(args: &Args, exp: &Experiment, seed: u64, st: &State, interrupted: boo
         steps_per_second: if wall > 0.0 { f64::from(steps) / wall } else { 0.0 },
         step_latency_us: Stats::of(st.latencies.iter().copied()),
         link,
+        peak_rss_kb: lad::resources::peak_rss_kb(),
     };
     let json = serde_json::to_string_pretty(&summary).context("encoding summary.json")?;
     write(dir, "summary.json", json + "\n")?;
