@@ -371,12 +371,15 @@ impl Automaton {
         debug_assert!(i < ACTIONS);
         let i = i.min(ACTIONS - 1);
         let favourable = beta < 0.5;
+        // Into [0, 1], and NaN (which `clamp` would pass through and spread into p) to 1, "no
+        // reward": `f64::min` returns the non-NaN operand.
+        let unit_beta = beta.min(1.0).max(0.0);
         match self.scheme {
             Scheme::P { a, b } => update_p(&mut self.p, i, favourable, a, b),
-            Scheme::S { a, b } => update_s(&mut self.p, i, beta.clamp(0.0, 1.0), a, b),
+            Scheme::S { a, b } => update_s(&mut self.p, i, unit_beta, a, b),
             Scheme::Q { a, b, levels } => {
                 let steps = f64::from(levels.max(2) - 1);
-                let q = (beta.clamp(0.0, 1.0) * steps).round() / steps;
+                let q = (unit_beta * steps).round() / steps;
                 update_s(&mut self.p, i, q, a, b)
             }
             Scheme::Pursuit {
@@ -552,6 +555,34 @@ mod tests {
         assert_close(la.probabilities(), &p);
         let (a, b) = la.current_rates();
         assert!((a - 0.7).abs() < 1e-12 && (b - 0.3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn nan_or_out_of_range_responses_never_corrupt_p() {
+        for scheme in [
+            Scheme::P { a: 0.5, b: 0.5 },
+            Scheme::S { a: 0.5, b: 0.5 },
+            Scheme::Q {
+                a: 0.5,
+                b: 0.5,
+                levels: 4,
+            },
+        ] {
+            let mut la = Automaton::new(scheme, 1);
+            for beta in [f64::NAN, -3.0, 7.0, f64::INFINITY, f64::NEG_INFINITY] {
+                la.update(2, beta);
+                let sum: f64 = la.probabilities().iter().sum();
+                assert!(
+                    (sum - 1.0).abs() < 1e-12,
+                    "{scheme:?} β = {beta}: {:?}",
+                    la.probabilities()
+                );
+            }
+        }
+        // NaN counts as "no reward" for the S-model: p is unchanged when b = 0.
+        let mut la = Automaton::new(Scheme::S { a: 0.5, b: 0.0 }, 1);
+        la.update(0, f64::NAN);
+        assert_close(la.probabilities(), &UNIFORM);
     }
 
     #[test]
