@@ -4,6 +4,7 @@
 //! - [`physics`]: the pure simulation ([`Sim`]), used by `sim-device` and by `lad batch`.
 //! - [`world`]: the TOML world file (geometry, obstacles, bounds, noise, start pose).
 //! - [`device`]: [`SimRobot`], the simulation behind the protocol's `Robot` trait.
+//!
 //! The binary serves on a pseudo-terminal with `lad_protocol::pty`.
 
 pub mod device;
