@@ -185,10 +185,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
 }
 
-/// Where the emulator's world file for an episode goes: the experiment's physics plus this
-/// episode's obstacles, exactly what batch mode simulates.
-fn write_world(dir: &Path, exp: &Experiment, episode: &Episode) -> anyhow::Result<PathBuf> {
-    let mut world = base_world(exp)?;
+/// Write the emulator's world for an episode: the experiment's physics (or the world file
+/// given as `sim:WORLD.toml`, which wins) plus this episode's obstacles, starting at the
+/// experiment's start pose; exactly what batch mode simulates.
+fn write_world(dir: &Path, exp: &Experiment, user_world: Option<&Path>, episode: &Episode) -> anyhow::Result<PathBuf> {
+    let mut world = match user_world {
+        Some(p) => {
+            let mut w = sim_device::world::load(p)?;
+            w.start = sim_device::Pose::new(exp.start.x, exp.start.y, exp.start.theta);
+            w
+        }
+        None => base_world(exp)?,
+    };
     world.obstacles.extend(episode.obstacles.iter().map(|d| sim_device::physics::Obstacle::Disc { x: d.x, y: d.y, r: d.r }));
     let path = dir.join(".world.toml");
     std::fs::write(&path, sim_device::world::to_toml(&world)).with_context(|| format!("cannot write {}", path.display()))?;
@@ -221,7 +229,7 @@ async fn drive(args: &Args, spec: &RobotSpec, exp: &Experiment, seed: u64, st: &
                 ..SimOptions::default()
             };
             let spec = match spec {
-                RobotSpec::Sim { world: None } => RobotSpec::Sim { world: Some(write_world(&st.dir, exp, &episode)?) },
+                RobotSpec::Sim { world } => RobotSpec::Sim { world: Some(write_world(&st.dir, exp, world.as_deref(), &episode)?) },
                 other => other.clone(),
             };
             let mut c = spec.connect(&sim, LinkConfig::default())?;
