@@ -1,0 +1,125 @@
+//! Crashes and disconnects across real processes: the robot must never run away, and the
+//! results on disk must stay valid.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use lad_tests::*;
+use serde_json::Value;
+
+/// An experiment whose every action is a long motion (3600 ticks at 360 ticks/s = 10 s), so a
+/// host can die in the middle of one.
+fn long_actions(dir: &std::path::Path) -> std::path::PathBuf {
+    let p = dir.join("long.toml");
+    std::fs::write(&p, "base = 1\nname = \"long actions\"\n[actions]\nticks = 3600\nspeed = 360\n").unwrap();
+    p
+}
+
+/// Start `lad run` against a device and return it once it has opened the session (it prints
+/// the device line on stderr right after the handshake, before arming and moving).
+fn start_lad(robot: &str, experiment: &std::path::Path, out: &std::path::Path, watchdog_ms: u32) -> (std::process::Child, Instant) {
+    let mut lad = Command::new(bin("lad"))
+        .args(["run", "--robot", robot, "--seed", "1", "--watchdog-ms", &watchdog_ms.to_string(), "--experiment"])
+        .arg(experiment)
+        .arg("--out")
+        .arg(out)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(lad.stderr.take().unwrap()).read_line(&mut line).unwrap();
+    assert!(line.contains("lad run:"), "unexpected first line {line:?}");
+    (lad, Instant::now())
+}
+
+#[test]
+fn host_killed_mid_motion_the_device_stops_within_its_watchdog_period() {
+    let dir = temp_dir("kill-host");
+    let truth = dir.join("truth.jsonl");
+    let dev = SimDevice::spawn(&["--truth-log", &truth.display().to_string()]);
+    let robot = format!("serial:{}", dev.pty.display());
+    let (mut lad, session_at) = start_lad(&robot, &long_actions(&dir), &dir.join("out"), 200);
+    // Let the first 10-second action run for a while, then kill the host outright.
+    std::thread::sleep(Duration::from_millis(400));
+    lad.kill().unwrap(); // SIGKILL: no chance to send Stop
+    let killed_after = session_at.elapsed();
+    lad.wait().unwrap();
+    // The watchdog ends the motion; the emulator logs the pose and ticks where it stopped.
+    let started = Instant::now();
+    let line = loop {
+        if let Some(l) = std::fs::read_to_string(&truth).ok().and_then(|t| t.lines().next().map(str::to_owned)) {
+            break l;
+        }
+        assert!(started.elapsed() < Duration::from_secs(5), "the motion never ended: the robot ran away");
+        std::thread::yield_now();
+    };
+    let v: Value = serde_json::from_str(&line).unwrap();
+    let ticks = v["left"].as_i64().unwrap().abs().max(v["right"].as_i64().unwrap().abs());
+    assert!(ticks > 0 && ticks < 3600, "the motion was cut short: {ticks} ticks");
+    // It ran at 360 ticks/s from (at the earliest) the handshake: no longer than until the
+    // kill plus one watchdog period, with 150 ms for scheduling.
+    let ran = Duration::from_secs_f64(ticks as f64 / 360.0);
+    assert!(ran <= killed_after + Duration::from_millis(200 + 150), "ran {ran:?}, host killed after {killed_after:?}");
+    drop(dev);
+}
+
+#[test]
+fn device_killed_mid_run_is_detected_and_the_files_stay_valid() {
+    let dir = temp_dir("kill-device");
+    let dev = SimDevice::spawn(&[]); // real time: a run takes many seconds
+    let out = dir.join("out");
+    let robot = format!("serial:{}", dev.pty.display());
+    let mut lad = Command::new(bin("lad"))
+        .args(["run", "--robot", &robot, "--experiment", "3", "--seed", "2", "--quiet", "--out"])
+        .arg(&out)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let log = out.join("trajectory.jsonl");
+    let started = Instant::now();
+    while std::fs::read_to_string(&log).map_or(0, |t| t.lines().count()) < 3 {
+        assert!(started.elapsed() < Duration::from_secs(30), "no steps logged");
+        std::thread::yield_now();
+    }
+    let killed = Instant::now();
+    drop(dev); // SIGKILL of the emulator: the pty disappears under lad
+    let status = lad.wait().unwrap();
+    let detected = killed.elapsed();
+    assert!(!status.success());
+    assert!(detected < Duration::from_secs(1), "took {detected:?} to notice");
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut lad.stderr.take().unwrap(), &mut err).unwrap();
+    assert!(err.contains("disconnected"), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
+    // Every line is a complete step, and the summary agrees.
+    let lines: Vec<Value> = std::fs::read_to_string(&log).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["steps"].as_u64().unwrap(), lines.len() as u64);
+    assert_eq!(summary["reached"], Value::Bool(false));
+}
+
+#[test]
+fn lad_killed_mid_run_leaves_a_valid_log() {
+    let dir = temp_dir("kill-lad");
+    let out = dir.join("out");
+    let mut lad = Command::new(bin("lad"))
+        .args(["run", "--robot", "sim", "--experiment", "3", "--seed", "4", "--quiet", "--out"])
+        .arg(&out)
+        .spawn()
+        .unwrap();
+    let log = out.join("trajectory.jsonl");
+    let started = Instant::now();
+    while std::fs::read_to_string(&log).map_or(0, |t| t.lines().count()) < 5 {
+        assert!(started.elapsed() < Duration::from_secs(30), "no steps logged");
+        std::thread::yield_now();
+    }
+    lad.kill().unwrap();
+    lad.wait().unwrap();
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(text.ends_with('\n'), "the last line is complete");
+    for (i, l) in text.lines().enumerate() {
+        let v: Value = serde_json::from_str(l).unwrap_or_else(|e| panic!("line {}: {e}: {l}", i + 1));
+        assert_eq!(v["step"].as_u64().unwrap(), i as u64 + 1);
+    }
+}
