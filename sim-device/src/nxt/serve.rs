@@ -1,0 +1,129 @@
+//! The pty loop of the NXT personality: the LCP counterpart of `lad_protocol::pty::serve`,
+//! with the same descriptor handling (the device holds its own copy of the slave until the
+//! first byte with `once`, so hosts can come and go) and the same way of ending.
+
+use std::os::fd::BorrowedFd;
+use std::time::Instant;
+
+use lad_protocol::pty::{Pty, PtyError, ReadOutcome, ServeEnd};
+use nix::errno::Errno;
+#[cfg(not(any(target_os = "linux", target_os = "android")))]
+use nix::poll::{poll, PollTimeout};
+use nix::poll::{PollFd, PollFlags};
+
+use super::NxtDevice;
+
+/// Serve the emulated brick on `pty` until `wake` becomes readable (SIGTERM/SIGINT) or, with
+/// `once`, the host hangs up.
+///
+/// The loop sleeps in poll(2) until bytes arrive or [`NxtDevice::next_deadline_us`] (a reply's
+/// latency over, a motor event) passes. A truth log that cannot be written ends it with
+/// [`PtyError::Robot`].
+pub fn serve(
+    pty: &mut Pty,
+    device: &mut NxtDevice,
+    once: bool,
+    wake: Option<BorrowedFd<'_>>,
+) -> Result<ServeEnd, PtyError> {
+    let clock = Instant::now();
+    // Wall µs since start: the device's clock. u64 µs lasts 584,000 years.
+    let now = || u64::try_from(clock.elapsed().as_micros()).unwrap_or(u64::MAX);
+    let mut buf = [0u8; 4096];
+    loop {
+        device.poll(now());
+        if let Some(e) = device.failure() {
+            return Err(PtyError::Robot(e));
+        }
+        if flush(pty, device.output_mut())?.is_none() && !pty.holds_slave() {
+            device.finish(now());
+            return Ok(ServeEnd::HostHungUp);
+        }
+        let timeout_us = device.next_deadline_us().map(|d| d.saturating_sub(now()));
+        let mut events = PollFlags::POLLIN;
+        if !device.output_mut().is_empty() {
+            events |= PollFlags::POLLOUT;
+        }
+        let mut fds = vec![PollFd::new(pty.master(), events)];
+        if let Some(w) = wake {
+            fds.push(PollFd::new(w, PollFlags::POLLIN));
+        }
+        match wait(&mut fds, timeout_us) {
+            Ok(_) => {}
+            Err(Errno::EINTR) => continue,
+            Err(e) => return Err(PtyError::Io(e)),
+        }
+        let master_ev = fds[0].revents().unwrap_or(PollFlags::empty());
+        let woke = fds
+            .get(1)
+            .and_then(|f| f.revents())
+            .is_some_and(|r| !r.is_empty());
+        drop(fds);
+        if woke {
+            device.finish(now());
+            return Ok(ServeEnd::Signalled);
+        }
+        if master_ev.intersects(PollFlags::POLLIN | PollFlags::POLLHUP | PollFlags::POLLERR) {
+            loop {
+                match pty.read(&mut buf)? {
+                    ReadOutcome::Data(n) => {
+                        if once && pty.holds_slave() {
+                            // A host is here: from now on its hang-up must be seen.
+                            pty.release_slave();
+                        }
+                        device.handle_input(&buf[..n], now());
+                    }
+                    ReadOutcome::WouldBlock => break,
+                    ReadOutcome::HungUp => {
+                        if pty.holds_slave() {
+                            // Cannot happen while we hold the slave on Linux; elsewhere do not
+                            // spin on a hang-up we cannot act on.
+                            break;
+                        }
+                        device.finish(now());
+                        return Ok(ServeEnd::HostHungUp);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// poll(2) for at most `timeout_us` (forever if `None`); ppoll on Linux for µs precision, so a
+/// delayed reply leaves within µs of its due time.
+#[cfg(any(target_os = "linux", target_os = "android"))]
+fn wait(fds: &mut [PollFd<'_>], timeout_us: Option<u64>) -> nix::Result<i32> {
+    use nix::sys::time::TimeSpec;
+    let ts = timeout_us.map(|us| {
+        // Capped at a day: the loop just comes round again.
+        let us = us.min(86_400_000_000);
+        TimeSpec::from_duration(std::time::Duration::from_micros(us))
+    });
+    nix::poll::ppoll(fds, ts, None)
+}
+
+#[cfg(not(any(target_os = "linux", target_os = "android")))]
+fn wait(fds: &mut [PollFd<'_>], timeout_us: Option<u64>) -> nix::Result<i32> {
+    let timeout = match timeout_us {
+        None => PollTimeout::NONE,
+        // Rounded up so a deadline is never missed early.
+        Some(us) => PollTimeout::from(u16::try_from(us.div_ceil(1000)).unwrap_or(u16::MAX)),
+    };
+    poll(fds, timeout)
+}
+
+/// Write as much of `queue` as the pty takes. `Ok(None)`: the host hung up.
+fn flush(pty: &Pty, queue: &mut Vec<u8>) -> Result<Option<()>, PtyError> {
+    let mut written = 0;
+    while written < queue.len() {
+        match pty.write(&queue[written..])? {
+            Some(0) => break,
+            Some(n) => written += n,
+            None => {
+                queue.clear();
+                return Ok(None);
+            }
+        }
+    }
+    queue.drain(..written);
+    Ok(Some(()))
+}
