@@ -12,9 +12,10 @@ use std::str::FromStr;
 
 use lad_protocol::client::Client;
 use lad_protocol::device::Dispatcher;
+use lad_protocol::faults::{FaultConfig, FaultInjector, FaultStats};
+use lad_protocol::host::LinkConfig;
 use lad_protocol::pty::{Pty, PtyError, ServeEnd};
 use sim_device::{Noise, Sim, SimRobot};
-use lad_protocol::host::LinkConfig;
 use thiserror::Error;
 use tokio_serial::{SerialPort, SerialPortBuilderExt, SerialStream};
 
@@ -51,7 +52,9 @@ pub enum RobotError {
     #[error("bad baud rate in '{0}': use serial:PATH@115200")]
     Baud(String),
     /// The serial device does not exist.
-    #[error("serial port {0} does not exist: check the cable or pairing (ls /dev/tty* /dev/rfcomm*)")]
+    #[error(
+        "serial port {0} does not exist: check the cable or pairing (ls /dev/tty* /dev/rfcomm*)"
+    )]
     NoSuchPort(PathBuf),
     /// Someone else has the port.
     #[error("serial port {0} is busy: another program has it open (another lad? ModemManager?); close it and retry")]
@@ -86,7 +89,9 @@ impl FromStr for RobotSpec {
             if world.is_empty() {
                 return Err(RobotError::Syntax(s.into()));
             }
-            return Ok(RobotSpec::Sim { world: Some(world.into()) });
+            return Ok(RobotSpec::Sim {
+                world: Some(world.into()),
+            });
         }
         if let Some(rest) = s.strip_prefix("serial:") {
             let (path, baud) = match rest.rsplit_once('@') {
@@ -96,7 +101,10 @@ impl FromStr for RobotSpec {
             if path.is_empty() {
                 return Err(RobotError::Syntax(s.into()));
             }
-            return Ok(RobotSpec::Serial { path: path.into(), baud });
+            return Ok(RobotSpec::Serial {
+                path: path.into(),
+                baud,
+            });
         }
         Err(RobotError::Syntax(s.into()))
     }
@@ -113,11 +121,19 @@ pub struct SimOptions {
     pub noise: Option<Noise>,
     /// `--truth-log FILE`.
     pub truth_log: Option<PathBuf>,
+    /// `--faults SPEC`: put a seeded fault injector between the pty and the emulator.
+    pub faults: Option<FaultConfig>,
 }
 
 impl Default for SimOptions {
     fn default() -> Self {
-        SimOptions { time_scale: 1.0, seed: 1, noise: None, truth_log: None }
+        SimOptions {
+            time_scale: 1.0,
+            seed: 1,
+            noise: None,
+            truth_log: None,
+            faults: None,
+        }
     }
 }
 
@@ -131,17 +147,15 @@ pub struct Emulator {
     /// The pty the emulator serves.
     pub pty: PathBuf,
     wake: Option<std::io::PipeWriter>,
-    thread: Option<std::thread::JoinHandle<Result<ServeEnd, PtyError>>>,
+    thread: Option<std::thread::JoinHandle<Served>>,
 }
+
+/// What the emulator thread hands back: how serving ended and, with faults, what was injected.
+type Served = (Result<ServeEnd, PtyError>, Option<FaultStats>);
 
 impl Drop for Emulator {
     fn drop(&mut self) {
-        if let Some(mut w) = self.wake.take() {
-            let _ = w.write_all(b"x");
-        }
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+        self.shut_down();
     }
 }
 
@@ -157,21 +171,57 @@ impl Emulator {
         }
         let mut robot = SimRobot::new(Sim::new(w, opts.seed), opts.time_scale);
         if let Some(path) = &opts.truth_log {
-            let f = std::fs::File::create(path)
-                .map_err(|e| RobotError::EmulatorStart(format!("cannot create the truth log {}: {e}", path.display())))?;
+            let f = std::fs::File::create(path).map_err(|e| {
+                RobotError::EmulatorStart(format!(
+                    "cannot create the truth log {}: {e}",
+                    path.display()
+                ))
+            })?;
             robot = robot.with_truth_log(Box::new(std::io::BufWriter::new(f)));
         }
         let mut pty = Pty::open().map_err(|e| RobotError::EmulatorStart(e.to_string()))?;
         let path = pty.path().to_owned();
-        let (wake_rx, wake_tx) = std::io::pipe().map_err(|e| RobotError::EmulatorStart(format!("cannot create a pipe: {e}")))?;
+        let (wake_rx, wake_tx) = std::io::pipe()
+            .map_err(|e| RobotError::EmulatorStart(format!("cannot create a pipe: {e}")))?;
+        let mut faults = opts.faults.as_ref().map(FaultInjector::new);
         let thread = std::thread::Builder::new()
             .name("sim-device".into())
             .spawn(move || {
                 let mut dispatcher = Dispatcher::new();
-                lad_protocol::pty::serve(&mut pty, &mut dispatcher, &mut robot, false, Some(wake_rx.as_fd()))
+                let end = lad_protocol::pty::serve(
+                    &mut pty,
+                    &mut dispatcher,
+                    &mut robot,
+                    false,
+                    Some(wake_rx.as_fd()),
+                    faults.as_mut(),
+                );
+                (end, faults.map(|f| f.stats()))
             })
-            .map_err(|e| RobotError::EmulatorStart(format!("cannot start the emulator thread: {e}")))?;
-        Ok(Emulator { pty: path, wake: Some(wake_tx), thread: Some(thread) })
+            .map_err(|e| {
+                RobotError::EmulatorStart(format!("cannot start the emulator thread: {e}"))
+            })?;
+        Ok(Emulator {
+            pty: path,
+            wake: Some(wake_tx),
+            thread: Some(thread),
+        })
+    }
+
+    /// Stop the emulator; returns what its fault injector did, if it had one.
+    pub fn stop(mut self) -> Option<FaultStats> {
+        self.shut_down()
+    }
+
+    fn shut_down(&mut self) -> Option<FaultStats> {
+        if let Some(mut w) = self.wake.take() {
+            // A failed write means the thread has ended already; join finds out.
+            let _ = w.write_all(b"x");
+        }
+        self.thread
+            .take()
+            .and_then(|t| t.join().ok())
+            .and_then(|(_, faults)| faults)
     }
 }
 
@@ -193,9 +243,14 @@ fn classify_open_error(path: &Path, e: tokio_serial::Error) -> RobotError {
         ErrorKind::NoDevice if !path.exists() => RobotError::NoSuchPort(path.into()),
         ErrorKind::Io(std::io::ErrorKind::NotFound) => RobotError::NoSuchPort(path.into()),
         ErrorKind::Io(std::io::ErrorKind::PermissionDenied) => RobotError::Permission(path.into()),
-        _ if e.description.contains("busy") || e.description.contains("exclusive lock") => RobotError::Busy(path.into()),
+        _ if e.description.contains("busy") || e.description.contains("exclusive lock") => {
+            RobotError::Busy(path.into())
+        }
         _ if !path.exists() => RobotError::NoSuchPort(path.into()),
-        _ => RobotError::Open { path: path.into(), source: e },
+        _ => RobotError::Open {
+            path: path.into(),
+            source: e,
+        },
     }
 }
 
@@ -221,7 +276,11 @@ impl RobotSpec {
             RobotSpec::Serial { path, baud } => (path.clone(), *baud, None),
         };
         let port = open_serial(&path, baud)?;
-        Ok(Connection { client: Client::new(port, config), emulator, path })
+        Ok(Connection {
+            client: Client::new(port, config),
+            emulator,
+            path,
+        })
     }
 }
 
@@ -231,15 +290,29 @@ mod tests {
 
     #[test]
     fn parses_every_form() {
-        assert_eq!("sim".parse::<RobotSpec>().unwrap(), RobotSpec::Sim { world: None });
-        assert_eq!("sim:w.toml".parse::<RobotSpec>().unwrap(), RobotSpec::Sim { world: Some("w.toml".into()) });
+        assert_eq!(
+            "sim".parse::<RobotSpec>().unwrap(),
+            RobotSpec::Sim { world: None }
+        );
+        assert_eq!(
+            "sim:w.toml".parse::<RobotSpec>().unwrap(),
+            RobotSpec::Sim {
+                world: Some("w.toml".into())
+            }
+        );
         assert_eq!(
             "serial:/dev/ttyACM0".parse::<RobotSpec>().unwrap(),
-            RobotSpec::Serial { path: "/dev/ttyACM0".into(), baud: DEFAULT_BAUD }
+            RobotSpec::Serial {
+                path: "/dev/ttyACM0".into(),
+                baud: DEFAULT_BAUD
+            }
         );
         assert_eq!(
             "serial:/dev/ttyUSB1@9600".parse::<RobotSpec>().unwrap(),
-            RobotSpec::Serial { path: "/dev/ttyUSB1".into(), baud: 9600 }
+            RobotSpec::Serial {
+                path: "/dev/ttyUSB1".into(),
+                baud: 9600
+            }
         );
     }
 
@@ -247,15 +320,24 @@ mod tests {
     fn rejects_with_a_hint() {
         for bad in ["", "simulator", "sim:", "serial:", "usb:/dev/x"] {
             let e = bad.parse::<RobotSpec>().unwrap_err().to_string();
-            assert!(e.contains("use sim, sim:WORLD.toml or serial:PATH"), "{bad}: {e}");
+            assert!(
+                e.contains("use sim, sim:WORLD.toml or serial:PATH"),
+                "{bad}: {e}"
+            );
         }
-        let e = "serial:/dev/x@fast".parse::<RobotSpec>().unwrap_err().to_string();
+        let e = "serial:/dev/x@fast"
+            .parse::<RobotSpec>()
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("serial:PATH@115200"), "{e}");
     }
 
     #[test]
     fn missing_port_is_named() {
-        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
         let _guard = rt.enter();
         let e = open_serial(Path::new("/dev/does-not-exist-lad"), 115_200).unwrap_err();
         assert!(matches!(e, RobotError::NoSuchPort(_)), "{e:?}");

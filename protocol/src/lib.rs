@@ -13,6 +13,8 @@ pub mod robot;
 #[cfg(feature = "tokio")]
 pub mod client;
 #[cfg(feature = "pty")]
+pub mod faults;
+#[cfg(feature = "pty")]
 pub mod pty;
 #[cfg(feature = "tokio")]
 pub mod codec;

@@ -16,6 +16,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::device::Dispatcher;
+use crate::faults::FaultInjector;
+use crate::frame::DELIMITER;
 use crate::robot::Robot;
 use nix::errno::Errno;
 use nix::fcntl::{fcntl, FcntlArg, OFlag};
@@ -23,7 +25,6 @@ use nix::fcntl::{fcntl, FcntlArg, OFlag};
 use nix::poll::{poll, PollTimeout};
 use nix::poll::{PollFd, PollFlags};
 use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
-
 
 /// Why the pty could not be set up or served.
 #[derive(Debug, thiserror::Error)]
@@ -190,18 +191,27 @@ const MAX_QUEUED: usize = 1 << 20;
 ///
 /// poll(2) waits on the master (and on `wake`) with a timeout equal to the dispatcher's next
 /// deadline (a watchdog trip or a `Move` ending), so the loop sleeps exactly as long as it may.
+///
+/// With `faults`, every byte between the pty and the dispatcher passes through the injector in
+/// both directions (what the host writes before the dispatcher reads it, what the dispatcher
+/// answers before the host can read it); bytes it delays are released when their time comes,
+/// which is one more deadline for poll.
 pub fn serve<R: Robot>(
     pty: &mut Pty,
     dispatcher: &mut Dispatcher,
     robot: &mut R,
     once: bool,
     wake: Option<BorrowedFd<'_>>,
+    mut faults: Option<&mut FaultInjector>,
 ) -> Result<ServeEnd, PtyError> {
     let clock = Instant::now();
     // Wall µs since start: the dispatcher's clock. u64 µs lasts 584,000 years.
     let now = || u64::try_from(clock.elapsed().as_micros()).unwrap_or(u64::MAX);
     let mut queue: Vec<u8> = Vec::with_capacity(4096);
+    // The dispatcher's replies, before the injector (if any) has had them.
+    let mut replies: Vec<u8> = Vec::with_capacity(256);
     let mut buf = [0u8; 4096];
+    let mut inbound: Vec<u8> = Vec::with_capacity(256);
     let enqueue = |queue: &mut Vec<u8>, frame: &[u8]| {
         if queue.len() + frame.len() <= MAX_QUEUED {
             queue.extend_from_slice(frame);
@@ -209,7 +219,20 @@ pub fn serve<R: Robot>(
     };
     loop {
         let t = now();
-        dispatcher.poll(t, robot, &mut |f| enqueue(&mut queue, f));
+        if let Some(f) = faults.as_deref_mut() {
+            // Host bytes whose delay is over reach the dispatcher now.
+            inbound.clear();
+            f.to_device.release(t, |b| inbound.extend_from_slice(b));
+            if !inbound.is_empty() {
+                dispatcher.handle_input(&inbound, t, robot, &mut |frame| {
+                    replies.extend_from_slice(frame)
+                });
+            }
+        }
+        dispatcher.poll(t, robot, &mut |frame| replies.extend_from_slice(frame));
+        pass_replies(&mut replies, faults.as_deref_mut(), t, &mut |f| {
+            enqueue(&mut queue, f)
+        });
         if let Some(e) = robot.failure() {
             return Err(PtyError::Robot(e));
         }
@@ -218,9 +241,14 @@ pub fn serve<R: Robot>(
             return Ok(ServeEnd::HostHungUp);
         }
 
-        let timeout_us = dispatcher
-            .next_deadline(robot)
-            .map(|d| d.saturating_sub(now()));
+        let deadline = match (
+            dispatcher.next_deadline(robot),
+            faults.as_deref().and_then(FaultInjector::next_release),
+        ) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        };
+        let timeout_us = deadline.map(|d| d.saturating_sub(now()));
         let mut events = PollFlags::POLLIN;
         if !queue.is_empty() {
             events |= PollFlags::POLLOUT;
@@ -254,8 +282,26 @@ pub fn serve<R: Robot>(
                             pty.release_slave();
                         }
                         let t = now();
-                        dispatcher
-                            .handle_input(&buf[..n], t, robot, &mut |f| enqueue(&mut queue, f));
+                        match faults.as_deref_mut() {
+                            Some(f) => {
+                                // Into the injector; whatever is due at once (no delay) goes
+                                // on to the dispatcher now, the rest at the top of the loop.
+                                f.to_device.push(&buf[..n], t);
+                                inbound.clear();
+                                f.to_device.release(t, |b| inbound.extend_from_slice(b));
+                                if !inbound.is_empty() {
+                                    dispatcher.handle_input(&inbound, t, robot, &mut |frame| {
+                                        replies.extend_from_slice(frame)
+                                    });
+                                }
+                            }
+                            None => dispatcher.handle_input(&buf[..n], t, robot, &mut |frame| {
+                                replies.extend_from_slice(frame)
+                            }),
+                        }
+                        pass_replies(&mut replies, faults.as_deref_mut(), t, &mut |f| {
+                            enqueue(&mut queue, f)
+                        });
                     }
                     ReadOutcome::WouldBlock => break,
                     ReadOutcome::HungUp => {
@@ -271,6 +317,29 @@ pub fn serve<R: Robot>(
             }
         }
     }
+}
+
+/// Move the dispatcher's replies towards the host: straight to the write queue, or through the
+/// injector, of which only what is due by `now_us` comes out now.
+fn pass_replies(
+    replies: &mut Vec<u8>,
+    faults: Option<&mut FaultInjector>,
+    now_us: u64,
+    enqueue: &mut impl FnMut(&[u8]),
+) {
+    match faults {
+        // Frame by frame, so that a full queue drops whole frames.
+        None => replies
+            .split_inclusive(|&b| b == DELIMITER)
+            .for_each(&mut *enqueue),
+        Some(f) => {
+            if !replies.is_empty() {
+                f.to_host.push(replies, now_us);
+            }
+            f.to_host.release(now_us, |b| enqueue(b));
+        }
+    }
+    replies.clear();
 }
 
 /// poll(2) for at most `timeout_us` (forever if `None`). Linux has ppoll, whose timespec

@@ -1,7 +1,9 @@
 //! `sim-device`: the emulated robot on a pseudo-terminal.
 //!
 //! Prints `pty: <path>` as its first line, then serves the lad protocol there until SIGTERM or
-//! SIGINT (exit 0), or with `--once` until the host hangs up.
+//! SIGINT (exit 0), or with `--once` until the host hangs up. With `--personality nxt` it is an
+//! emulated LEGO NXT brick instead, answering LCP direct commands with the Bluetooth length
+//! prefix (see `sim_device::nxt`), its drive motors moving the same simulated robot.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -12,8 +14,10 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use lad_protocol::device::Dispatcher;
-use nix::sys::signal::{SigSet, Signal};
+use lad_protocol::faults::{FaultConfig, FaultInjector};
 use lad_protocol::pty::{self, Pty};
+use nix::sys::signal::{SigSet, Signal};
+use sim_device::nxt::{DrivePorts, Latency, NxtConfig, NxtDevice};
 use sim_device::{world, Noise, Sim, SimRobot, World};
 
 /// The emulated lad robot: Eq. 9 physics served over the lad protocol on a pseudo-terminal.
@@ -43,6 +47,20 @@ struct Args {
     /// Exit when the host hangs up.
     #[arg(long)]
     once: bool,
+    /// Perturb the link in both directions: `drop=P,corrupt=P,duplicate=P,delay=MIN-MAXms,seed=N`
+    /// (probabilities per frame; see `lad_protocol::faults`). What was injected is printed to
+    /// stderr as one `faults: {json} device: ...` line at exit.
+    #[arg(long, value_name = "SPEC")]
+    faults: Option<FaultConfig>,
+    /// NXT personality: the left and right drive motors' ports [default: B,C].
+    #[arg(long, value_name = "L,R", value_parser = parse_ports)]
+    nxt_ports: Option<DrivePorts>,
+    /// NXT personality: the motors are mounted so that positive power drives backwards.
+    #[arg(long)]
+    nxt_reverse: bool,
+    /// NXT personality: delay of each reply to a reply-requested telegram.
+    #[arg(long, value_enum, default_value_t = LatencyArg::None)]
+    latency: LatencyArg,
     /// What the device pretends to be.
     #[arg(long, value_enum, default_value_t = Personality::Robot)]
     personality: Personality,
@@ -60,6 +78,20 @@ enum NoiseArg {
 enum Personality {
     /// A robot speaking the lad protocol.
     Robot,
+    /// A LEGO NXT brick (firmware 1.29) answering direct commands, as over Bluetooth.
+    Nxt,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum LatencyArg {
+    /// Replies leave at once.
+    None,
+    /// 30-60 ms per reply (seeded), as a Bluetooth round trip to a brick.
+    Bluetooth,
+}
+
+fn parse_ports(s: &str) -> Result<DrivePorts, String> {
+    DrivePorts::parse(s).map_err(|e| e.to_string())
 }
 
 fn parse_scale(s: &str) -> Result<f64, String> {
@@ -103,15 +135,43 @@ fn run(args: Args) -> Result<()> {
             NoiseArg::Realistic => Noise::realistic(),
         };
     }
-    match args.personality {
-        Personality::Robot => {}
-    }
+    let mut brick = match args.personality {
+        Personality::Robot => {
+            if args.nxt_ports.is_some() || args.nxt_reverse || args.latency != LatencyArg::None {
+                anyhow::bail!("--nxt-ports, --nxt-reverse and --latency need --personality nxt");
+            }
+            None
+        }
+        Personality::Nxt => {
+            if args.faults.is_some() {
+                // The injector works on lad protocol frames, which an NXT link does not carry.
+                anyhow::bail!("--faults needs --personality robot");
+            }
+            let mut ports = args.nxt_ports.unwrap_or_default();
+            ports.reverse = args.nxt_reverse;
+            let config = NxtConfig {
+                ports,
+                time_scale: args.time_scale,
+                latency: match args.latency {
+                    LatencyArg::None => Latency::None,
+                    LatencyArg::Bluetooth => Latency::Bluetooth,
+                },
+                seed: args.seed,
+                ..NxtConfig::default()
+            };
+            Some(NxtDevice::new(world.clone(), config)?)
+        }
+    };
 
     let mut robot = SimRobot::new(Sim::new(world, args.seed), args.time_scale);
     if let Some(path) = &args.truth_log {
         let f = File::create(path)
             .with_context(|| format!("cannot create the truth log {}", path.display()))?;
-        robot = robot.with_truth_log(Box::new(BufWriter::new(f)));
+        let log = Box::new(BufWriter::new(f));
+        match brick.take() {
+            Some(b) => brick = Some(b.with_truth_log(log)),
+            None => robot = robot.with_truth_log(log),
+        }
     }
 
     let mut pty = Pty::open()?;
@@ -129,13 +189,29 @@ fn run(args: Args) -> Result<()> {
     spawn_signal_waiter(stop, wake_tx)?;
 
     let mut dispatcher = Dispatcher::new();
-    let end = pty::serve(
-        &mut pty,
-        &mut dispatcher,
-        &mut robot,
-        args.once,
-        Some(wake_rx.as_fd()),
-    );
+    let mut faults = args.faults.as_ref().map(FaultInjector::new);
+    let end = if let Some(b) = brick.as_mut() {
+        sim_device::nxt::serve(&mut pty, b, args.once, Some(wake_rx.as_fd()))
+    } else {
+        pty::serve(
+            &mut pty,
+            &mut dispatcher,
+            &mut robot,
+            args.once,
+            Some(wake_rx.as_fd()),
+            faults.as_mut(),
+        )
+    };
+    if let Some(f) = &faults {
+        // For whoever tests a host against this link: what it had to survive, and what the
+        // device made of it.
+        let stats = serde_json::to_string(&f.stats()).unwrap_or_default();
+        let d = dispatcher.stats();
+        eprintln!(
+            "faults: {stats} device: frames={} corrupt={} executed={} duplicates={} stale={}",
+            d.frames, d.corrupt, d.executed, d.duplicates, d.stale
+        );
+    }
     if let Some(link) = &args.link {
         pty::remove_link(link, pty.path());
     }
