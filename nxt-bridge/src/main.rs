@@ -1,0 +1,118 @@
+//! `nxt-bridge`: a LEGO NXT brick served as a lad protocol device on a pseudo-terminal.
+//!
+//! Prints `pty: <path>` as its first line, then serves the protocol there until SIGTERM or
+//! SIGINT (exit 0), with `--once` until the host hangs up, or until the brick stops answering
+//! (exit 1 with a one-line error).
+
+use std::io::Write;
+use std::os::fd::{AsFd, OwnedFd};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use lad_protocol::device::Dispatcher;
+use lad_protocol::pty::{self, Pty};
+use nix::sys::signal::{SigSet, Signal};
+use nxt_bridge::{BluetoothSerial, BridgeConfig, NxtRobot, Transport, Usb};
+
+/// Drive a stock LEGO NXT brick with direct commands and serve it as a lad protocol device on
+/// a pseudo-terminal (for `lad conformance --robot serial:PTY` or any other host).
+#[derive(Parser, Debug)]
+#[command(name = "nxt-bridge", version, about)]
+struct Args {
+    /// The brick's Bluetooth serial device: /dev/rfcomm0 (Linux, after `rfcomm bind`),
+    /// /dev/tty.NXT-DevB (macOS), or an emulated brick's pty.
+    #[arg(
+        long,
+        value_name = "PATH",
+        required_unless_present = "usb",
+        conflicts_with = "usb"
+    )]
+    nxt: Option<PathBuf>,
+    /// Use the first brick on USB instead.
+    #[arg(long)]
+    usb: bool,
+    /// Robot configuration as a query string, e.g.
+    /// `left=B&right=C&reverse=true&wheel_radius_cm=2.8&axle_track_cm=11.2&timeout_ms=1000`.
+    #[arg(long, value_name = "QUERY", default_value = "")]
+    config: String,
+    /// Also make a symlink to the pty at PATH (replacing a stale symlink).
+    #[arg(long, value_name = "PATH")]
+    link: Option<PathBuf>,
+    /// Exit when the host hangs up.
+    #[arg(long)]
+    once: bool,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    match run(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // One line, no backtrace: the chain joined with ": ".
+            eprintln!("nxt-bridge: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: Args) -> Result<()> {
+    // Block the stop signals before any thread exists, so only the waiter thread receives them
+    // and they turn into an orderly exit (motors braked).
+    let mut stop = SigSet::empty();
+    stop.add(Signal::SIGTERM);
+    stop.add(Signal::SIGINT);
+    stop.thread_block().context("cannot block SIGTERM/SIGINT")?;
+
+    let config = BridgeConfig::parse(&args.config)?;
+    let transport: Box<dyn Transport + Send> = match &args.nxt {
+        Some(path) => Box::new(BluetoothSerial::open(path, config.timeout())?),
+        None => Box::new(Usb::open(config.timeout())?),
+    };
+    let mut robot = NxtRobot::open(transport, config)?;
+
+    let mut pty = Pty::open()?;
+    if let Some(link) = &args.link {
+        pty::make_link(link, pty.path())?;
+    }
+    {
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "pty: {}", pty.path().display())
+            .and_then(|()| out.flush())
+            .context("cannot write to stdout")?;
+    }
+
+    let (wake_rx, wake_tx) = nix::unistd::pipe().context("cannot create the wake-up pipe")?;
+    spawn_signal_waiter(stop, wake_tx)?;
+
+    let mut dispatcher = Dispatcher::new();
+    let end = pty::serve(
+        &mut pty,
+        &mut dispatcher,
+        &mut robot,
+        args.once,
+        Some(wake_rx.as_fd()),
+        None,
+    );
+    if let Some(link) = &args.link {
+        pty::remove_link(link, pty.path());
+    }
+    end?;
+    Ok(())
+}
+
+/// Wait for SIGTERM/SIGINT on a thread (sigwait needs no handler, hence no unsafe) and wake the
+/// serve loop through the pipe.
+fn spawn_signal_waiter(stop: SigSet, wake_tx: OwnedFd) -> Result<()> {
+    std::thread::Builder::new()
+        .name("signals".into())
+        .spawn(move || {
+            if stop.wait().is_ok() {
+                // If the write fails the loop is gone already; nothing left to wake.
+                let _ = nix::unistd::write(&wake_tx, b"x");
+            }
+        })
+        .context("cannot start the signal thread")?;
+    Ok(())
+}

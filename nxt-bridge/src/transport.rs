@@ -1,0 +1,604 @@
+//! Moving LCP telegrams to and from a brick: the [`Transport`] trait, its two real
+//! implementations ([`BluetoothSerial`] for `/dev/rfcomm*` and macOS `/dev/tty.*-DevB*`,
+//! [`Usb`]) and an in-memory one around the [`EmulatedBrick`] ([`EmulatedTransport`]), plus the
+//! generic [`send`] / [`send_no_reply`] that every command goes through.
+//!
+//! A transport deals in bare telegrams (type byte first, no length prefix): the Bluetooth
+//! serial transport adds and strips the 2-byte prefix itself, USB has none.
+
+use std::collections::VecDeque;
+use std::io::{self, Read, Write};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use crate::emulator::EmulatedBrick;
+use crate::lcp::framing::{self, Feed, FrameDecoder};
+use crate::lcp::{self, ErrorStatus, LcpCommand, LcpError, ReplyMode};
+
+/// How long a reply may take by default. Bluetooth round trips of 100–150 ms are reported for
+/// healthy links, and the first telegram after the brick wakes its radio can take several
+/// hundred; a second is comfortably more while still reporting a vanished brick promptly.
+pub const DEFAULT_REPLY_TIMEOUT: Duration = Duration::from_millis(1000);
+
+/// USB vendor id of LEGO.
+pub const NXT_USB_VENDOR: u16 = 0x0694;
+/// USB product id of the NXT brick.
+pub const NXT_USB_PRODUCT: u16 = 0x0002;
+/// The brick's bulk OUT endpoint.
+pub const NXT_USB_OUT: u8 = 0x01;
+/// The brick's bulk IN endpoint.
+pub const NXT_USB_IN: u8 = 0x82;
+
+/// Everything that can go wrong talking to a brick. Each message is one line that names the
+/// device and says what to do.
+#[derive(Debug, thiserror::Error)]
+pub enum BridgeError {
+    /// The device file does not exist.
+    #[error("{path} does not exist: pair the brick and bind it (sudo rfcomm bind 0 <address>), or find it with `lad ports`")]
+    NoDevice {
+        /// The device path.
+        path: String,
+    },
+    /// Another program holds the device.
+    #[error("{path} is busy: another program has it open (another nxt-bridge or lad? ModemManager?); close it and retry")]
+    Busy {
+        /// The device path.
+        path: String,
+    },
+    /// The user may not open the device.
+    #[error("no permission to open {path}: {fix}")]
+    Permission {
+        /// The device path.
+        path: String,
+        /// What to do about it.
+        fix: &'static str,
+    },
+    /// Opening failed for another reason.
+    #[error("cannot open {path}: {reason}")]
+    Open {
+        /// The device path.
+        path: String,
+        /// Why.
+        reason: String,
+    },
+    /// No brick on USB.
+    #[error("no LEGO NXT on USB (vendor 0x0694, product 0x0002): plug it in and switch it on, or use nxt:/dev/rfcomm0 for Bluetooth")]
+    UsbNotFound,
+    /// A reply did not come in time.
+    #[error("the brick on {path} did not answer {command} within {timeout_ms} ms: is it switched on, in range and awake (press the orange button)?")]
+    Timeout {
+        /// The device path.
+        path: String,
+        /// The command that went unanswered.
+        command: &'static str,
+        /// The timeout.
+        timeout_ms: u64,
+    },
+    /// The device went away (unplugged, out of range, the rfcomm link dropped).
+    #[error("the brick on {path} disconnected ({reason}): check the cable or Bluetooth link and restart")]
+    Disconnected {
+        /// The device path.
+        path: String,
+        /// What the OS said.
+        reason: String,
+    },
+    /// Reading or writing failed otherwise.
+    #[error("I/O error on {path}: {reason}")]
+    Io {
+        /// The device path.
+        path: String,
+        /// What the OS said.
+        reason: String,
+    },
+    /// The answer is not a well-formed reply to the command (a device that speaks something
+    /// else, or a corrupted telegram).
+    #[error("the device on {path} answered {command} with something that is not an NXT reply ({source}): is it really an NXT brick?")]
+    BadReply {
+        /// The device path.
+        path: String,
+        /// The command sent.
+        command: &'static str,
+        /// What was wrong with the reply.
+        source: LcpError,
+    },
+    /// The brick refused the command (non-zero status byte).
+    #[error("the brick on {path} refused {command}: status {status}")]
+    Status {
+        /// The device path.
+        path: String,
+        /// The command sent.
+        command: &'static str,
+        /// The status byte.
+        status: ErrorStatus,
+    },
+    /// The command could not be encoded (a foreign command type over 64 bytes).
+    #[error("cannot encode {command}: {source}")]
+    Encode {
+        /// The command.
+        command: &'static str,
+        /// Why.
+        source: LcpError,
+    },
+}
+
+/// A link to a brick that carries whole telegrams.
+pub trait Transport {
+    /// The device as the user named it (for error messages).
+    fn path(&self) -> &str;
+    /// How long [`send`] waits for a reply.
+    fn reply_timeout(&self) -> Duration;
+    /// Sends one telegram (without any transport prefix).
+    fn send_telegram(&mut self, telegram: &[u8]) -> Result<(), BridgeError>;
+    /// Waits up to `timeout` for the next telegram from the brick; `Ok(None)` on timeout.
+    fn recv_telegram(&mut self, timeout: Duration) -> Result<Option<Vec<u8>>, BridgeError>;
+    /// Drops anything received but not yet read (a late reply to an earlier request), so the
+    /// next reply read belongs to the next request.
+    fn discard_input(&mut self) {}
+}
+
+impl<T: Transport + ?Sized> Transport for Box<T> {
+    fn path(&self) -> &str {
+        (**self).path()
+    }
+    fn reply_timeout(&self) -> Duration {
+        (**self).reply_timeout()
+    }
+    fn send_telegram(&mut self, telegram: &[u8]) -> Result<(), BridgeError> {
+        (**self).send_telegram(telegram)
+    }
+    fn recv_telegram(&mut self, timeout: Duration) -> Result<Option<Vec<u8>>, BridgeError> {
+        (**self).recv_telegram(timeout)
+    }
+    fn discard_input(&mut self) {
+        (**self).discard_input()
+    }
+}
+
+fn millis(d: Duration) -> u64 {
+    // Saturating: no timeout is anywhere near 2^64 ms.
+    d.as_millis().min(u128::from(u64::MAX)) as u64
+}
+
+/// A human name for an opcode, for error messages.
+pub fn command_name(system: bool, opcode: u8) -> &'static str {
+    match (system, opcode) {
+        (false, 0x03) => "PLAYTONE",
+        (false, 0x04) => "SETOUTPUTSTATE",
+        (false, 0x06) => "GETOUTPUTSTATE",
+        (false, 0x0A) => "RESETMOTORPOSITION",
+        (false, 0x0B) => "GETBATTERYLEVEL",
+        (false, 0x0D) => "KEEPALIVE",
+        (true, 0x88) => "GETFIRMWAREVERSION",
+        (true, 0x9B) => "GETDEVICEINFO",
+        (false, _) => "a direct command",
+        (true, _) => "a system command",
+    }
+}
+
+/// Sends `command` asking for a reply and returns the checked reply: type byte 0x02, the
+/// echoed opcode, status 0x00 (any other status becomes [`BridgeError::Status`]) and the exact
+/// length, all checked by [`lcp::decode_reply`].
+pub fn send<C: LcpCommand, T: Transport + ?Sized>(
+    transport: &mut T,
+    command: &C,
+) -> Result<C::Reply, BridgeError> {
+    let name = command_name(C::SYSTEM, C::OPCODE);
+    let telegram = lcp::encode_request(command, ReplyMode::Required).map_err(|source| {
+        BridgeError::Encode {
+            command: name,
+            source,
+        }
+    })?;
+    transport.discard_input();
+    transport.send_telegram(&telegram)?;
+    let timeout = transport.reply_timeout();
+    let Some(reply) = transport.recv_telegram(timeout)? else {
+        return Err(BridgeError::Timeout {
+            path: transport.path().to_owned(),
+            command: name,
+            timeout_ms: millis(timeout),
+        });
+    };
+    lcp::decode_reply::<C>(&reply).map_err(|e| match e {
+        LcpError::Status(status) => BridgeError::Status {
+            path: transport.path().to_owned(),
+            command: name,
+            status,
+        },
+        source => BridgeError::BadReply {
+            path: transport.path().to_owned(),
+            command: name,
+            source,
+        },
+    })
+}
+
+/// Sends `command` without asking for a reply (type 0x80 / 0x81). The brick executes it
+/// silently, so a refusal goes unnoticed: use it only for commands whose effect is read back.
+pub fn send_no_reply<C: LcpCommand, T: Transport + ?Sized>(
+    transport: &mut T,
+    command: &C,
+) -> Result<(), BridgeError> {
+    let telegram =
+        lcp::encode_request(command, ReplyMode::None).map_err(|source| BridgeError::Encode {
+            command: command_name(C::SYSTEM, C::OPCODE),
+            source,
+        })?;
+    transport.send_telegram(&telegram)
+}
+
+/// A Bluetooth serial device file: `/dev/rfcomm0` on Linux (after `rfcomm bind`), or
+/// `/dev/tty.NXT-DevB` on macOS. Every telegram carries the 2-byte little-endian length prefix.
+///
+/// Opened exclusively (serialport sets `TIOCEXCL` and takes an exclusive `flock`) and raw; the
+/// baud rate is meaningless on rfcomm and a pty, so it is left at the usual 115200.
+pub struct BluetoothSerial {
+    port: Box<dyn serialport::SerialPort>,
+    path: String,
+    timeout: Duration,
+    decoder: FrameDecoder,
+    received: VecDeque<Vec<u8>>,
+}
+
+impl std::fmt::Debug for BluetoothSerial {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("BluetoothSerial")
+            .field("path", &self.path)
+            .field("timeout", &self.timeout)
+            .finish_non_exhaustive()
+    }
+}
+
+impl BluetoothSerial {
+    /// Opens the device file with the given reply timeout.
+    pub fn open(path: &Path, timeout: Duration) -> Result<Self, BridgeError> {
+        let name = path.display().to_string();
+        if !path.exists() {
+            return Err(BridgeError::NoDevice { path: name });
+        }
+        let port = serialport::new(name.as_str(), 115_200)
+            .timeout(timeout)
+            .open()
+            .map_err(|e| classify_serial_error(&name, path, e))?;
+        // A brick that was talking to an earlier client may have left a reply in the buffer.
+        let _ = port.clear(serialport::ClearBuffer::All);
+        Ok(Self {
+            port,
+            path: name,
+            timeout,
+            decoder: FrameDecoder::new(),
+            received: VecDeque::new(),
+        })
+    }
+
+    fn io_error(&self, e: &io::Error) -> BridgeError {
+        // EIO (and a read of 0 bytes) is what a vanished rfcomm link or a closed pty gives.
+        if e.raw_os_error() == Some(nix::libc::EIO)
+            || matches!(
+                e.kind(),
+                io::ErrorKind::BrokenPipe
+                    | io::ErrorKind::UnexpectedEof
+                    | io::ErrorKind::NotConnected
+            )
+        {
+            BridgeError::Disconnected {
+                path: self.path.clone(),
+                reason: e.to_string(),
+            }
+        } else {
+            BridgeError::Io {
+                path: self.path.clone(),
+                reason: e.to_string(),
+            }
+        }
+    }
+
+    fn take_telegrams(&mut self, mut input: &[u8]) {
+        loop {
+            match self.decoder.feed(input) {
+                Feed::Consumed => return,
+                Feed::Telegram {
+                    telegram,
+                    remaining,
+                } => {
+                    self.received.push_back(telegram.to_vec());
+                    input = remaining;
+                }
+                // Garbage on the line: the decoder resynchronises by itself.
+                Feed::Error { remaining, .. } => input = remaining,
+            }
+        }
+    }
+}
+
+fn classify_serial_error(name: &str, path: &Path, e: serialport::Error) -> BridgeError {
+    let path_s = name.to_owned();
+    match e.kind {
+        serialport::ErrorKind::Io(io::ErrorKind::NotFound) => BridgeError::NoDevice { path: path_s },
+        serialport::ErrorKind::NoDevice if !path.exists() => BridgeError::NoDevice { path: path_s },
+        serialport::ErrorKind::Io(io::ErrorKind::PermissionDenied) => BridgeError::Permission {
+            path: path_s,
+            fix: "add yourself to the 'dialout' group (sudo usermod -aG dialout $USER) and log in again",
+        },
+        _ if e.description.contains("busy") || e.description.contains("exclusive lock") => {
+            BridgeError::Busy { path: path_s }
+        }
+        _ => BridgeError::Open {
+            path: path_s,
+            reason: e.description,
+        },
+    }
+}
+
+impl Transport for BluetoothSerial {
+    fn path(&self) -> &str {
+        &self.path
+    }
+
+    fn reply_timeout(&self) -> Duration {
+        self.timeout
+    }
+
+    fn send_telegram(&mut self, telegram: &[u8]) -> Result<(), BridgeError> {
+        let mut framed = Vec::with_capacity(framing::PREFIX_LEN + telegram.len());
+        // Only an empty or over-long telegram cannot be framed; encode_request makes neither.
+        framing::encode_frame(telegram, &mut framed).map_err(|_| BridgeError::Encode {
+            command: "a telegram",
+            source: LcpError::TooLong {
+                len: telegram.len(),
+            },
+        })?;
+        self.port
+            .write_all(&framed)
+            .and_then(|()| self.port.flush())
+            .map_err(|e| self.io_error(&e))
+    }
+
+    fn recv_telegram(&mut self, timeout: Duration) -> Result<Option<Vec<u8>>, BridgeError> {
+        let deadline = Instant::now() + timeout;
+        let mut buf = [0u8; 256];
+        loop {
+            if let Some(t) = self.received.pop_front() {
+                return Ok(Some(t));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                // A partial telegram that sat for a whole timeout will never complete.
+                self.decoder.reset();
+                return Ok(None);
+            }
+            if let Err(e) = self.port.set_timeout(left) {
+                return Err(BridgeError::Io {
+                    path: self.path.clone(),
+                    reason: e.to_string(),
+                });
+            }
+            match self.port.read(&mut buf) {
+                Ok(0) => {
+                    return Err(BridgeError::Disconnected {
+                        path: self.path.clone(),
+                        reason: "end of file".into(),
+                    })
+                }
+                Ok(n) => {
+                    if let Some(chunk) = buf.get(..n) {
+                        let chunk = chunk.to_vec();
+                        self.take_telegrams(&chunk);
+                    }
+                }
+                Err(e) if e.kind() == io::ErrorKind::TimedOut => {}
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(self.io_error(&e)),
+            }
+        }
+    }
+
+    fn discard_input(&mut self) {
+        let _ = self.port.clear(serialport::ClearBuffer::Input);
+        self.decoder.reset();
+        self.received.clear();
+    }
+}
+
+/// The brick on USB (vendor 0x0694, product 0x0002): one bulk transfer is one telegram, no
+/// prefix; OUT endpoint 0x01, IN endpoint 0x82, 64-byte packets. Uses nusb, which talks to the
+/// OS directly (usbfs on Linux, IOKit on macOS), so no libusb is needed.
+pub struct Usb {
+    out: nusb::Endpoint<nusb::transfer::Bulk, nusb::transfer::Out>,
+    inp: nusb::Endpoint<nusb::transfer::Bulk, nusb::transfer::In>,
+    path: String,
+    timeout: Duration,
+}
+
+impl std::fmt::Debug for Usb {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Usb")
+            .field("path", &self.path)
+            .field("timeout", &self.timeout)
+            .finish_non_exhaustive()
+    }
+}
+
+const USB_PERMISSION_FIX: &str = "install a udev rule: echo 'SUBSYSTEM==\"usb\", ATTR{idVendor}==\"0694\", ATTR{idProduct}==\"0002\", MODE=\"0666\"' | sudo tee /etc/udev/rules.d/70-lego-nxt.rules, then replug the brick";
+
+impl Usb {
+    /// Opens the first NXT brick found on USB.
+    pub fn open(timeout: Duration) -> Result<Self, BridgeError> {
+        use nusb::MaybeFuture as _;
+        let usb_err = |path: &str, e: nusb::Error| match e.kind() {
+            nusb::ErrorKind::PermissionDenied => BridgeError::Permission {
+                path: path.to_owned(),
+                fix: USB_PERMISSION_FIX,
+            },
+            nusb::ErrorKind::Busy => BridgeError::Busy {
+                path: path.to_owned(),
+            },
+            nusb::ErrorKind::Disconnected => BridgeError::Disconnected {
+                path: path.to_owned(),
+                reason: e.to_string(),
+            },
+            _ => BridgeError::Open {
+                path: path.to_owned(),
+                reason: e.to_string(),
+            },
+        };
+        let devices = nusb::list_devices().wait().map_err(|e| usb_err("USB", e))?;
+        let info = devices
+            .into_iter()
+            .find(|d| d.vendor_id() == NXT_USB_VENDOR && d.product_id() == NXT_USB_PRODUCT)
+            .ok_or(BridgeError::UsbNotFound)?;
+        let path = format!(
+            "USB {:04x}:{:04x} (bus {} device {})",
+            NXT_USB_VENDOR,
+            NXT_USB_PRODUCT,
+            info.bus_id(),
+            info.device_address()
+        );
+        let device = info.open().wait().map_err(|e| usb_err(&path, e))?;
+        let interface = device
+            .claim_interface(0)
+            .wait()
+            .map_err(|e| usb_err(&path, e))?;
+        let out = interface
+            .endpoint::<nusb::transfer::Bulk, nusb::transfer::Out>(NXT_USB_OUT)
+            .map_err(|e| usb_err(&path, e))?;
+        let inp = interface
+            .endpoint::<nusb::transfer::Bulk, nusb::transfer::In>(NXT_USB_IN)
+            .map_err(|e| usb_err(&path, e))?;
+        Ok(Self {
+            out,
+            inp,
+            path,
+            timeout,
+        })
+    }
+
+    fn transfer_error(&self, e: nusb::transfer::TransferError) -> BridgeError {
+        match e {
+            nusb::transfer::TransferError::Disconnected => BridgeError::Disconnected {
+                path: self.path.clone(),
+                reason: e.to_string(),
+            },
+            _ => BridgeError::Io {
+                path: self.path.clone(),
+                reason: e.to_string(),
+            },
+        }
+    }
+}
+
+impl Transport for Usb {
+    fn path(&self) -> &str {
+        &self.path
+    }
+
+    fn reply_timeout(&self) -> Duration {
+        self.timeout
+    }
+
+    fn send_telegram(&mut self, telegram: &[u8]) -> Result<(), BridgeError> {
+        let done = self
+            .out
+            .transfer_blocking(nusb::transfer::Buffer::from(telegram), self.timeout);
+        match done.into_result() {
+            Ok(_) => Ok(()),
+            Err(nusb::transfer::TransferError::Cancelled) => Err(BridgeError::Timeout {
+                path: self.path.clone(),
+                command: "a telegram (USB write)",
+                timeout_ms: millis(self.timeout),
+            }),
+            Err(e) => Err(self.transfer_error(e)),
+        }
+    }
+
+    fn recv_telegram(&mut self, timeout: Duration) -> Result<Option<Vec<u8>>, BridgeError> {
+        // IN transfers must request a multiple of the 64-byte packet size; a reply is one
+        // short packet, which ends the transfer.
+        let packet = self.inp.max_packet_size().max(1);
+        let want = lcp::MAX_TELEGRAM.div_ceil(packet) * packet;
+        let done = self
+            .inp
+            .transfer_blocking(nusb::transfer::Buffer::new(want), timeout);
+        match done.into_result() {
+            Ok(buf) => Ok(Some(buf.into_vec())),
+            Err(nusb::transfer::TransferError::Cancelled) => Ok(None),
+            Err(e) => Err(self.transfer_error(e)),
+        }
+    }
+}
+
+/// The [`EmulatedBrick`] as a transport, in memory: replies are computed at once, so a
+/// telegram the brick does not answer times out immediately (no waiting). Time comes from a
+/// clock function, which a test shares with the dispatcher.
+pub struct EmulatedTransport {
+    brick: EmulatedBrick,
+    clock: Box<dyn FnMut() -> u64 + Send>,
+    replies: VecDeque<Vec<u8>>,
+    silent: bool,
+}
+
+impl std::fmt::Debug for EmulatedTransport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EmulatedTransport")
+            .field("brick", &self.brick)
+            .field("silent", &self.silent)
+            .finish_non_exhaustive()
+    }
+}
+
+impl EmulatedTransport {
+    /// Wraps `brick`; `clock` gives the current time in microseconds on the brick's epoch.
+    pub fn new(brick: EmulatedBrick, clock: impl FnMut() -> u64 + Send + 'static) -> Self {
+        Self {
+            brick,
+            clock: Box::new(clock),
+            replies: VecDeque::new(),
+            silent: false,
+        }
+    }
+
+    /// The brick.
+    pub fn brick(&self) -> &EmulatedBrick {
+        &self.brick
+    }
+
+    /// The brick, mutably (to block a motor, press its button, ...).
+    pub fn brick_mut(&mut self) -> &mut EmulatedBrick {
+        &mut self.brick
+    }
+
+    /// Cut the link (`true`): telegrams are lost and nothing comes back, as when the brick
+    /// goes out of Bluetooth range.
+    pub fn set_silent(&mut self, silent: bool) {
+        self.silent = silent;
+    }
+}
+
+impl Transport for EmulatedTransport {
+    fn path(&self) -> &str {
+        "emulated brick"
+    }
+
+    fn reply_timeout(&self) -> Duration {
+        DEFAULT_REPLY_TIMEOUT
+    }
+
+    fn send_telegram(&mut self, telegram: &[u8]) -> Result<(), BridgeError> {
+        if self.silent {
+            return Ok(());
+        }
+        let now = (self.clock)();
+        if let Some(reply) = self.brick.handle(telegram, now) {
+            self.replies.push_back(reply);
+        }
+        Ok(())
+    }
+
+    fn recv_telegram(&mut self, _timeout: Duration) -> Result<Option<Vec<u8>>, BridgeError> {
+        Ok(self.replies.pop_front())
+    }
+
+    fn discard_input(&mut self) {
+        self.replies.clear();
+    }
+}
