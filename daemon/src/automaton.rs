@@ -373,6 +373,7 @@ impl Automaton {
         let favourable = beta < 0.5;
         // Into [0, 1], and NaN (which `clamp` would pass through and spread into p) to 1, "no
         // reward": `f64::min` returns the non-NaN operand.
+        #[allow(clippy::manual_clamp)] // `clamp` keeps NaN; this must not.
         let unit_beta = beta.min(1.0).max(0.0);
         match self.scheme {
             Scheme::P { a, b } => update_p(&mut self.p, i, favourable, a, b),
