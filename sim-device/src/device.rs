@@ -240,7 +240,9 @@ impl Robot for SimRobot {
     /// A truth log that cannot be written ends the serve loop: results the user asked for
     /// would silently be missing otherwise.
     fn failure(&mut self) -> Option<String> {
-        self.truth_error.take().map(|e| format!("cannot write the truth log: {e}"))
+        self.truth_error
+            .take()
+            .map(|e| format!("cannot write the truth log: {e}"))
     }
 
     fn next_event_us(&self) -> Option<u64> {

@@ -1,0 +1,396 @@
+//! The real `sim-device --personality nxt` binary, reached as a serial client reaches a brick's
+//! `/dev/rfcomm*`: LCP with the 2-byte length prefix over the pty, replies checked byte for byte.
+
+use std::fs::{self, File, OpenOptions};
+use std::io::{BufRead, BufReader, Read, Write};
+use std::os::fd::AsFd;
+use std::path::PathBuf;
+use std::process::{Child, ChildStdout, Command as Process, Stdio};
+use std::time::Instant;
+
+use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
+use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
+use nxt_bridge::lcp::commands::{GetOutputState, OutputState, ResetMotorPosition, SetOutputState};
+use nxt_bridge::lcp::{self, LcpCommand, OutputPort, ReplyMode, RunState};
+
+/// How long any single wait may take before the test fails (generous for loaded CI machines).
+const WAIT_MS: u16 = 10_000;
+
+/// Wheel radius of the canonical robot, cm.
+const C: f64 = 2.8;
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("sim-device-nxt-{}-{name}", std::process::id()));
+    let _ = fs::remove_dir_all(&dir);
+    fs::create_dir_all(&dir).expect("scratch dir");
+    dir
+}
+
+/// A running emulated brick and a client on its pty.
+struct Brick {
+    child: Child,
+    stdout: BufReader<ChildStdout>,
+    port: File,
+    /// Bytes read but not yet returned as a frame.
+    buf: Vec<u8>,
+}
+
+impl Brick {
+    fn start(args: &[&str]) -> Brick {
+        let mut child = Process::new(env!("CARGO_BIN_EXE_sim-device"))
+            .args(["--personality", "nxt"])
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn sim-device");
+        let mut stdout = BufReader::new(child.stdout.take().expect("stdout"));
+        let mut line = String::new();
+        stdout.read_line(&mut line).expect("read the first line");
+        let path: PathBuf = line
+            .strip_prefix("pty: ")
+            .unwrap_or_else(|| panic!("first line is not `pty: <path>`: {line:?}"))
+            .trim_end()
+            .into();
+        let port = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(&path)
+            .expect("open the pty");
+        // Raw, as any serial client sets its port (the device already made it raw; this is
+        // what a client does regardless).
+        let mut t = tcgetattr(&port).expect("tcgetattr");
+        cfmakeraw(&mut t);
+        tcsetattr(&port, SetArg::TCSANOW, &t).expect("tcsetattr");
+        Brick {
+            child,
+            stdout,
+            port,
+            buf: Vec::new(),
+        }
+    }
+
+    /// Write raw bytes (a framed telegram, or several).
+    fn write(&mut self, bytes: &[u8]) {
+        self.port.write_all(bytes).expect("write");
+    }
+
+    fn send<C: LcpCommand>(&mut self, command: &C, reply: ReplyMode) {
+        let telegram = lcp::encode_request(command, reply).expect("encode");
+        let mut framed = Vec::new();
+        lcp::framing::encode_frame(&telegram, &mut framed).expect("frame");
+        self.write(&framed);
+    }
+
+    /// The next framed reply, prefix included, exactly as it came off the wire.
+    fn recv(&mut self) -> Vec<u8> {
+        loop {
+            if self.buf.len() >= 2 {
+                let len = usize::from(u16::from_le_bytes([self.buf[0], self.buf[1]]));
+                if self.buf.len() >= 2 + len {
+                    return self.buf.drain(..2 + len).collect();
+                }
+            }
+            let mut fds = [PollFd::new(self.port.as_fd(), PollFlags::POLLIN)];
+            let ready = poll(&mut fds, PollTimeout::from(WAIT_MS)).expect("poll pty");
+            assert!(ready > 0, "no reply from the emulated brick");
+            let mut chunk = [0u8; 256];
+            let n = self.port.read(&mut chunk).expect("read pty");
+            assert!(n > 0, "pty closed");
+            self.buf.extend_from_slice(&chunk[..n]);
+        }
+    }
+
+    /// Request `command` with reply and decode the (framed) answer.
+    fn ask<C: LcpCommand>(&mut self, command: &C) -> C::Reply {
+        self.send(command, ReplyMode::Required);
+        let frame = self.recv();
+        lcp::decode_reply::<C>(&frame[2..]).expect("a valid reply")
+    }
+
+    fn state(&mut self, port: OutputPort) -> OutputState {
+        self.ask(&GetOutputState { port })
+    }
+
+    /// SIGTERM, then wait (bounded) for exit; the status must be success.
+    fn stop(mut self) {
+        nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(self.child.id() as i32),
+            nix::sys::signal::Signal::SIGTERM,
+        )
+        .expect("SIGTERM");
+        let mut fds = [PollFd::new(
+            self.stdout.get_ref().as_fd(),
+            PollFlags::POLLIN,
+        )];
+        let ready = poll(&mut fds, PollTimeout::from(WAIT_MS)).expect("poll stdout");
+        if ready == 0 {
+            let _ = self.child.kill();
+            panic!("sim-device did not exit on SIGTERM");
+        }
+        let mut rest = String::new();
+        let _ = self.stdout.read_to_string(&mut rest);
+        let status = self.child.wait().expect("wait");
+        assert!(status.success(), "{status:?}");
+    }
+}
+
+impl Drop for Brick {
+    fn drop(&mut self) {
+        // A failed assertion must not leave the child running.
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Truth-log lines as JSON values.
+fn truth(path: &PathBuf) -> Vec<serde_json::Value> {
+    fs::read_to_string(path)
+        .expect("read the truth log")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect()
+}
+
+fn drive(brick: &mut Brick, power: i8, degrees: u32) {
+    for port in [OutputPort::B, OutputPort::C] {
+        brick.send(
+            &SetOutputState::regulated(port, power, degrees),
+            ReplyMode::None,
+        );
+    }
+}
+
+#[test]
+fn identity_and_status_replies_are_byte_exact() {
+    let mut brick = Brick::start(&["--time-scale", "0"]);
+    // GETFIRMWAREVERSION: protocol 1.124, firmware 1.29 (minor before major).
+    brick.write(&[0x02, 0x00, 0x01, 0x88]);
+    assert_eq!(
+        brick.recv(),
+        [0x07, 0x00, 0x02, 0x88, 0x00, 0x7C, 0x01, 0x1D, 0x01]
+    );
+    // GETDEVICEINFO: name (15 bytes, NUL-padded), Bluetooth address, link quality, free flash.
+    brick.write(&[0x02, 0x00, 0x01, 0x9B]);
+    let mut info = vec![0x21, 0x00, 0x02, 0x9B, 0x00, b'N', b'X', b'T'];
+    info.extend_from_slice(&[0; 12]);
+    info.extend_from_slice(&[0x00, 0x16, 0x53, 0x0A, 0x0B, 0x0C, 0x00]);
+    info.extend_from_slice(&[0, 0, 0, 0]);
+    info.extend_from_slice(&64_000u32.to_le_bytes());
+    assert_eq!(brick.recv(), info);
+    // GETBATTERYLEVEL: 8200 mV.
+    brick.write(&[0x02, 0x00, 0x00, 0x0B]);
+    assert_eq!(brick.recv(), [0x05, 0x00, 0x02, 0x0B, 0x00, 0x08, 0x20]);
+    // KEEPALIVE: sleep limit 10 min = 600000 ms.
+    brick.write(&[0x02, 0x00, 0x00, 0x0D]);
+    assert_eq!(
+        brick.recv(),
+        [0x07, 0x00, 0x02, 0x0D, 0x00, 0xC0, 0x27, 0x09, 0x00]
+    );
+    // An unknown opcode: 0xBE.
+    brick.write(&[0x02, 0x00, 0x00, 0x7F]);
+    assert_eq!(brick.recv(), [0x03, 0x00, 0x02, 0x7F, 0xBE]);
+    // GETOUTPUTSTATE for port 5: 0xC0, zero-padded to the reply's 25 bytes.
+    brick.write(&[0x03, 0x00, 0x00, 0x06, 0x05]);
+    let mut bad = vec![0x19, 0x00, 0x02, 0x06, 0xC0];
+    bad.extend_from_slice(&[0; 22]);
+    assert_eq!(brick.recv(), bad);
+    // RESETMOTORPOSITION rejects "all".
+    brick.write(&[0x04, 0x00, 0x00, 0x0A, 0xFF, 0x00]);
+    assert_eq!(brick.recv(), [0x03, 0x00, 0x02, 0x0A, 0xC0]);
+    brick.stop();
+}
+
+#[test]
+fn telegrams_without_reply_produce_no_bytes() {
+    let mut brick = Brick::start(&["--time-scale", "0"]);
+    // The field telegram (port B, power 50, run forever, no reply), then stop it; KEEPALIVE,
+    // PLAYTONE, GETFIRMWAREVERSION and an unknown opcode, all without reply.
+    brick.write(&[
+        0x0C, 0x00, 0x80, 0x04, 0x01, 0x32, 0x05, 0x01, 0x00, 0x20, 0, 0, 0, 0,
+    ]);
+    brick.send(&SetOutputState::coast(OutputPort::B), ReplyMode::None);
+    brick.write(&[0x02, 0x00, 0x80, 0x0D]);
+    brick.write(&[0x06, 0x00, 0x80, 0x03, 0xB8, 0x01, 0xC8, 0x00]);
+    brick.write(&[0x02, 0x00, 0x81, 0x88]);
+    brick.write(&[0x02, 0x00, 0x80, 0x7F]);
+    // The first bytes that come back are the reply to this request: the ones before sent none.
+    brick.write(&[0x02, 0x00, 0x00, 0x0B]);
+    assert_eq!(brick.recv(), [0x05, 0x00, 0x02, 0x0B, 0x00, 0x08, 0x20]);
+    brick.stop();
+}
+
+#[test]
+fn a_tacho_limited_move_is_finished_when_the_host_next_asks() {
+    let dir = scratch("move");
+    let log = dir.join("truth.jsonl");
+    let mut brick = Brick::start(&[
+        "--time-scale",
+        "0",
+        "--truth-log",
+        log.to_str().expect("utf-8 path"),
+    ]);
+    for port in [OutputPort::B, OutputPort::C] {
+        brick.send(
+            &ResetMotorPosition {
+                port,
+                relative: false,
+            },
+            ReplyMode::None,
+        );
+    }
+    drive(&mut brick, 50, 45);
+    // The braked overshoot at power 50 is 2.25 degrees; allow up to 3.
+    for port in [OutputPort::B, OutputPort::C] {
+        let s = brick.state(port);
+        assert_eq!(s.run_state, RunState::Idle, "{s:?}");
+        assert!((45..=48).contains(&s.rotation_count), "{s:?}");
+        assert_eq!(s.tacho_limit, 45);
+        assert_eq!(s.power, 50);
+    }
+    // The truth log was written before the reply left: forward c·π/4 plus the overshoot.
+    let lines = truth(&log);
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    let y = lines[0]["y"].as_f64().expect("y");
+    let x = lines[0]["x"].as_f64().expect("x");
+    let overshoot = C * 3.0_f64.to_radians();
+    assert!(
+        y >= C * std::f64::consts::FRAC_PI_4 && y <= C * std::f64::consts::FRAC_PI_4 + overshoot,
+        "{lines:?}"
+    );
+    assert!(x.abs() < 1e-9, "{lines:?}");
+    assert_eq!(lines[0]["stalled"], false);
+    assert_eq!(lines[0]["left"], lines[0]["right"]);
+    brick.stop();
+}
+
+#[test]
+fn an_obstacle_stops_the_tacho_count() {
+    let dir = scratch("wall");
+    let world = dir.join("world.toml");
+    fs::write(
+        &world,
+        "[[obstacle]]\nshape = \"disc\"\nx = 0.0\ny = 15.0\nr = 4.0\n",
+    )
+    .expect("world");
+    let log = dir.join("truth.jsonl");
+    let mut brick = Brick::start(&[
+        "--time-scale",
+        "0",
+        "--world",
+        world.to_str().expect("utf-8 path"),
+        "--truth-log",
+        log.to_str().expect("utf-8 path"),
+    ]);
+    drive(&mut brick, 50, 360);
+    let b = brick.state(OutputPort::B);
+    // The body (radius 7) touches the disc (radius 4 at y = 15) when its centre is at y = 4:
+    // 4 / 2.8 rad = 81.85 degrees of wheel.
+    assert_eq!(b.rotation_count, 81, "{b:?}");
+    assert_eq!(b.run_state, RunState::Running, "the firmware keeps pushing");
+    // Pushing on changes nothing.
+    drive(&mut brick, 50, 45);
+    assert_eq!(brick.state(OutputPort::C).rotation_count, 81);
+    assert_eq!(brick.state(OutputPort::B).rotation_count, 81);
+    let lines = truth(&log);
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    assert_eq!(lines[0]["stalled"], true);
+    let y = lines[0]["y"].as_f64().expect("y");
+    assert!((y - 4.0).abs() < 1e-6, "{lines:?}");
+    // Backing off frees the wheels: the count goes down.
+    drive(&mut brick, -50, 500);
+    let back = brick.state(OutputPort::B);
+    assert!(back.rotation_count < 81, "{back:?}");
+    brick.stop();
+}
+
+#[test]
+fn real_time_moves_take_their_time() {
+    let mut brick = Brick::start(&[]);
+    drive(&mut brick, 50, 45);
+    let started = Instant::now();
+    let mut polls = 0;
+    // Poll until idle, as a client does: 45 degrees at 450 deg/s take 100 ms.
+    let s = loop {
+        let s = brick.state(OutputPort::B);
+        polls += 1;
+        if s.run_state == RunState::Idle {
+            break s;
+        }
+        assert!(
+            started.elapsed().as_secs() < 10,
+            "the move never finished: {s:?}"
+        );
+    };
+    assert!(
+        started.elapsed().as_millis() >= 99,
+        "{:?}",
+        started.elapsed()
+    );
+    assert!(polls > 1);
+    assert!((45..=48).contains(&s.rotation_count), "{s:?}");
+    brick.stop();
+}
+
+#[test]
+fn the_drive_ports_are_configurable() {
+    let dir = scratch("ports");
+    let log = dir.join("truth.jsonl");
+    let mut brick = Brick::start(&[
+        "--time-scale",
+        "0",
+        "--nxt-ports",
+        "A,B",
+        "--truth-log",
+        log.to_str().expect("utf-8 path"),
+    ]);
+    // Port B is now the right wheel: turning it alone turns the robot to the left
+    // (counter-clockwise, θ > 0) about the left wheel.
+    brick.send(
+        &SetOutputState::regulated(OutputPort::B, 50, 90),
+        ReplyMode::None,
+    );
+    let _ = brick.state(OutputPort::B);
+    let lines = truth(&log);
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    assert!(
+        lines[0]["theta"].as_f64().expect("theta") > 0.0,
+        "{lines:?}"
+    );
+    assert_eq!(lines[0]["left"], 0);
+    brick.stop();
+}
+
+#[test]
+fn bluetooth_latency_delays_every_reply() {
+    let mut brick = Brick::start(&["--time-scale", "0", "--latency", "bluetooth"]);
+    for _ in 0..5 {
+        let t = Instant::now();
+        brick.write(&[0x02, 0x00, 0x00, 0x0B]);
+        assert_eq!(brick.recv(), [0x05, 0x00, 0x02, 0x0B, 0x00, 0x08, 0x20]);
+        let took = t.elapsed();
+        assert!(took.as_millis() >= 30, "{took:?}");
+    }
+    brick.stop();
+}
+
+#[test]
+fn with_once_the_brick_exits_when_the_host_hangs_up() {
+    let mut brick = Brick::start(&["--time-scale", "0", "--once"]);
+    brick.write(&[0x02, 0x00, 0x00, 0x0B]);
+    assert_eq!(brick.recv().len(), 7);
+    // Close the client's port (swapped for /dev/null): the host hangs up.
+    drop(std::mem::replace(
+        &mut brick.port,
+        File::open("/dev/null").expect("/dev/null"),
+    ));
+    let mut fds = [PollFd::new(
+        brick.stdout.get_ref().as_fd(),
+        PollFlags::POLLIN,
+    )];
+    let ready = poll(&mut fds, PollTimeout::from(WAIT_MS)).expect("poll stdout");
+    assert!(ready > 0, "sim-device did not exit with the host");
+    let status = brick.child.wait().expect("wait");
+    assert!(status.success(), "{status:?}");
+}
