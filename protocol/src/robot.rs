@@ -50,8 +50,10 @@ pub trait Robot {
     /// cheap: it is checked on every motion command).
     fn max_speed(&self) -> u16;
     /// A failure the device cannot continue after (a log it cannot write, a motor controller
-    /// that stopped answering). Serve loops stop with this message. Taken once.
-    fn failure(&mut self) -> Option<String> {
+    /// that stopped answering). Serve loops stop with this message. Taken once. Only with `std`
+    /// (the message is a `String`), so the default build stays free of an allocator.
+    #[cfg(any(feature = "std", test))]
+    fn failure(&mut self) -> Option<std::string::String> {
         None
     }
     /// When the current motion is expected to end (so a driver can sleep until then).
