@@ -14,6 +14,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use lad_protocol::device::Dispatcher;
+use lad_protocol::faults::{FaultConfig, FaultInjector};
 use lad_protocol::pty::{self, Pty};
 use nix::sys::signal::{SigSet, Signal};
 use sim_device::nxt::{DrivePorts, Latency, NxtConfig, NxtDevice};
@@ -46,6 +47,11 @@ struct Args {
     /// Exit when the host hangs up.
     #[arg(long)]
     once: bool,
+    /// Perturb the link in both directions: `drop=P,corrupt=P,duplicate=P,delay=MIN-MAXms,seed=N`
+    /// (probabilities per frame; see `lad_protocol::faults`). What was injected is printed to
+    /// stderr as one `faults: {json} device: ...` line at exit.
+    #[arg(long, value_name = "SPEC")]
+    faults: Option<FaultConfig>,
     /// NXT personality: the left and right drive motors' ports [default: B,C].
     #[arg(long, value_name = "L,R", value_parser = parse_ports)]
     nxt_ports: Option<DrivePorts>,
@@ -137,6 +143,10 @@ fn run(args: Args) -> Result<()> {
             None
         }
         Personality::Nxt => {
+            if args.faults.is_some() {
+                // The injector works on lad protocol frames, which an NXT link does not carry.
+                anyhow::bail!("--faults needs --personality robot");
+            }
             let mut ports = args.nxt_ports.unwrap_or_default();
             ports.reverse = args.nxt_reverse;
             let config = NxtConfig {
@@ -179,6 +189,7 @@ fn run(args: Args) -> Result<()> {
     spawn_signal_waiter(stop, wake_tx)?;
 
     let mut dispatcher = Dispatcher::new();
+    let mut faults = args.faults.as_ref().map(FaultInjector::new);
     let end = if let Some(b) = brick.as_mut() {
         sim_device::nxt::serve(&mut pty, b, args.once, Some(wake_rx.as_fd()))
     } else {
@@ -188,8 +199,19 @@ fn run(args: Args) -> Result<()> {
             &mut robot,
             args.once,
             Some(wake_rx.as_fd()),
+            faults.as_mut(),
         )
     };
+    if let Some(f) = &faults {
+        // For whoever tests a host against this link: what it had to survive, and what the
+        // device made of it.
+        let stats = serde_json::to_string(&f.stats()).unwrap_or_default();
+        let d = dispatcher.stats();
+        eprintln!(
+            "faults: {stats} device: frames={} corrupt={} executed={} duplicates={} stale={}",
+            d.frames, d.corrupt, d.executed, d.duplicates, d.stale
+        );
+    }
     if let Some(link) = &args.link {
         pty::remove_link(link, pty.path());
     }
