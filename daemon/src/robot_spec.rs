@@ -2,8 +2,11 @@
 //!
 //! `sim` and `sim:WORLD.toml` start the emulator (the `sim-device` library) on a fresh
 //! pseudo-terminal and connect to it exactly as to a USB-serial robot; `serial:PATH[@BAUD]`
-//! opens a serial device. Either way the result is a protocol [`Client`] over a real serial
-//! port, so every `lad` command exercises the same stack a real robot uses.
+//! opens a serial device; `nxt:PATH[?OPTIONS]` (Bluetooth, e.g. `/dev/rfcomm0`) and
+//! `nxt-usb[?OPTIONS]` open a LEGO NXT brick and run the `nxt-bridge` library on a fresh pty
+//! in-process, so no extra executable is needed. Either way the result is a protocol
+//! [`Client`] over a real serial port, so every `lad` command exercises the same stack a real
+//! robot uses.
 
 use std::io::Write;
 use std::os::fd::AsFd;
@@ -15,6 +18,7 @@ use lad_protocol::device::Dispatcher;
 use lad_protocol::faults::{FaultConfig, FaultInjector, FaultStats};
 use lad_protocol::host::LinkConfig;
 use lad_protocol::pty::{Pty, PtyError, ServeEnd};
+use nxt_bridge::{BluetoothSerial, BridgeConfig, NxtRobot, Transport, Usb};
 use sim_device::{Noise, Sim, SimRobot};
 use thiserror::Error;
 use tokio_serial::{SerialPort, SerialPortBuilderExt, SerialStream};
@@ -40,13 +44,25 @@ pub enum RobotSpec {
         /// Baud rate.
         baud: u32,
     },
+    /// A LEGO NXT brick on a Bluetooth serial device (`nxt:/dev/rfcomm0?left=B&right=C`).
+    Nxt {
+        /// Device path, e.g. `/dev/rfcomm0` or `/dev/tty.NXT-DevB`.
+        path: PathBuf,
+        /// Motor ports, direction, geometry, timeout.
+        config: BridgeConfig,
+    },
+    /// The first LEGO NXT brick on USB (`nxt-usb?reverse=true`).
+    NxtUsb {
+        /// Motor ports, direction, geometry, timeout.
+        config: BridgeConfig,
+    },
 }
 
 /// Problems with `--robot` or the link it names. Each message says what to do.
 #[derive(Debug, Error)]
 pub enum RobotError {
     /// Not a form we know.
-    #[error("unknown robot '{0}': use sim, sim:WORLD.toml or serial:PATH[@BAUD]")]
+    #[error("unknown robot '{0}': use sim, sim:WORLD.toml or serial:PATH[@BAUD], or for a LEGO NXT nxt:PATH[?OPTIONS] (e.g. nxt:/dev/rfcomm0) or nxt-usb[?OPTIONS]")]
     Syntax(String),
     /// `@BAUD` is not a number.
     #[error("bad baud rate in '{0}': use serial:PATH@115200")]
@@ -76,6 +92,12 @@ pub enum RobotError {
     /// The emulator failed to start.
     #[error("the emulator did not start: {0}")]
     EmulatorStart(String),
+    /// The `?OPTIONS` of an `nxt:` robot are invalid.
+    #[error(transparent)]
+    NxtConfig(#[from] nxt_bridge::ConfigError),
+    /// The NXT brick could not be opened or did not answer.
+    #[error(transparent)]
+    Nxt(#[from] nxt_bridge::BridgeError),
 }
 
 impl FromStr for RobotSpec {
@@ -105,6 +127,24 @@ impl FromStr for RobotSpec {
                 path: path.into(),
                 baud,
             });
+        }
+        if let Some(rest) = s.strip_prefix("nxt:") {
+            // A device path has no '?', so the first one starts the options.
+            let (path, query) = rest.split_once('?').unwrap_or((rest, ""));
+            if path.is_empty() {
+                return Err(RobotError::Syntax(s.into()));
+            }
+            return Ok(RobotSpec::Nxt {
+                path: path.into(),
+                config: BridgeConfig::parse(query)?,
+            });
+        }
+        if let Some(rest) = s.strip_prefix("nxt-usb") {
+            if rest.is_empty() || rest.starts_with('?') {
+                return Ok(RobotSpec::NxtUsb {
+                    config: BridgeConfig::parse(rest)?,
+                });
+            }
         }
         Err(RobotError::Syntax(s.into()))
     }
@@ -225,6 +265,46 @@ impl Emulator {
     }
 }
 
+impl Emulator {
+    /// Serve an opened NXT brick (the `nxt-bridge` library) on a fresh pty from a thread of
+    /// this process, exactly as the `nxt-bridge` binary would. It takes the emulator's place in
+    /// a [`Connection`]: either way a device thread behind a pty, stopped when dropped.
+    pub fn nxt_bridge(
+        mut robot: NxtRobot<Box<dyn Transport + Send>>,
+    ) -> Result<Emulator, RobotError> {
+        let mut pty = Pty::open().map_err(|e| RobotError::EmulatorStart(e.to_string()))?;
+        let path = pty.path().to_owned();
+        let (wake_rx, wake_tx) = std::io::pipe()
+            .map_err(|e| RobotError::EmulatorStart(format!("cannot create a pipe: {e}")))?;
+        let thread = std::thread::Builder::new()
+            .name("nxt-bridge".into())
+            .spawn(move || {
+                let mut dispatcher = Dispatcher::new();
+                let end = lad_protocol::pty::serve(
+                    &mut pty,
+                    &mut dispatcher,
+                    &mut robot,
+                    false,
+                    Some(wake_rx.as_fd()),
+                    None,
+                );
+                if let Err(PtyError::Robot(why)) = &end {
+                    // The host only sees the pty close; this line says why (a silent brick).
+                    eprintln!("lad: nxt-bridge: {why}");
+                }
+                (end, None)
+            })
+            .map_err(|e| {
+                RobotError::EmulatorStart(format!("cannot start the nxt-bridge thread: {e}"))
+            })?;
+        Ok(Emulator {
+            pty: path,
+            wake: Some(wake_tx),
+            thread: Some(thread),
+        })
+    }
+}
+
 /// Open a serial port for the protocol: exclusive (serialport sets `TIOCEXCL` and takes an
 /// exclusive `flock`, which also holds against root), raw, with stale input discarded.
 pub fn open_serial(path: &Path, baud: u32) -> Result<Port, RobotError> {
@@ -259,7 +339,8 @@ fn classify_open_error(path: &Path, e: tokio_serial::Error) -> RobotError {
 pub struct Connection {
     /// The protocol client.
     pub client: Client<Port>,
-    /// The emulator process, for `sim` robots; dropping it kills it.
+    /// The device thread we started (the emulator for `sim`, the bridge for `nxt:`); dropping
+    /// it stops it.
     pub emulator: Option<Emulator>,
     /// The port path.
     pub path: PathBuf,
@@ -268,19 +349,39 @@ pub struct Connection {
 impl RobotSpec {
     /// Open the link (starting the emulator for `sim`). Needs a tokio runtime.
     pub fn connect(&self, sim: &SimOptions, config: LinkConfig) -> Result<Connection, RobotError> {
-        let (path, baud, emulator) = match self {
-            RobotSpec::Sim { world } => {
-                let emu = Emulator::start(world.as_deref(), sim)?;
-                (emu.pty.clone(), DEFAULT_BAUD, Some(emu))
-            }
-            RobotSpec::Serial { path, baud } => (path.clone(), *baud, None),
-        };
+        let (path, baud, emulator) = self.start_device(sim)?;
         let port = open_serial(&path, baud)?;
         Ok(Connection {
             client: Client::new(port, config),
             emulator,
             path,
         })
+    }
+}
+
+impl RobotSpec {
+    /// Start the device thread this spec needs, if any (the emulator, or the NXT bridge after
+    /// opening the brick), and say which serial port to open and at what baud rate.
+    pub fn start_device(
+        &self,
+        sim: &SimOptions,
+    ) -> Result<(PathBuf, u32, Option<Emulator>), RobotError> {
+        let nxt = |transport: Box<dyn Transport + Send>, config: &BridgeConfig| {
+            let dev = Emulator::nxt_bridge(NxtRobot::open(transport, *config)?)?;
+            Ok::<_, RobotError>((dev.pty.clone(), DEFAULT_BAUD, Some(dev)))
+        };
+        match self {
+            RobotSpec::Sim { world } => {
+                let emu = Emulator::start(world.as_deref(), sim)?;
+                Ok((emu.pty.clone(), DEFAULT_BAUD, Some(emu)))
+            }
+            RobotSpec::Serial { path, baud } => Ok((path.clone(), *baud, None)),
+            RobotSpec::Nxt { path, config } => nxt(
+                Box::new(BluetoothSerial::open(path, config.timeout())?),
+                config,
+            ),
+            RobotSpec::NxtUsb { config } => nxt(Box::new(Usb::open(config.timeout())?), config),
+        }
     }
 }
 
@@ -314,11 +415,76 @@ mod tests {
                 baud: 9600
             }
         );
+        assert_eq!(
+            "nxt:/dev/rfcomm0".parse::<RobotSpec>().unwrap(),
+            RobotSpec::Nxt {
+                path: "/dev/rfcomm0".into(),
+                config: BridgeConfig::default()
+            }
+        );
+        let RobotSpec::Nxt { path, config } = "nxt:/dev/tty.NXT-DevB?left=A&right=C&reverse=true"
+            .parse::<RobotSpec>()
+            .unwrap()
+        else {
+            panic!("not nxt")
+        };
+        assert_eq!(path, PathBuf::from("/dev/tty.NXT-DevB"));
+        assert_eq!(
+            (config.left, config.reverse),
+            (nxt_bridge::lcp::MotorPort::A, true)
+        );
+        assert_eq!(
+            "nxt-usb".parse::<RobotSpec>().unwrap(),
+            RobotSpec::NxtUsb {
+                config: BridgeConfig::default()
+            }
+        );
+        assert!(matches!(
+            "nxt-usb?axle_track_cm=12".parse::<RobotSpec>().unwrap(),
+            RobotSpec::NxtUsb { config } if config.axle_track_um == 120_000
+        ));
+    }
+
+    #[test]
+    fn nxt_options_are_checked() {
+        let e = "nxt:/dev/rfcomm0?left=Q"
+            .parse::<RobotSpec>()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("left") && e.contains("A, B or C"), "{e}");
+        let e = "nxt-usb?speed=3"
+            .parse::<RobotSpec>()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unknown NXT option 'speed'"), "{e}");
+    }
+
+    #[test]
+    fn missing_nxt_device_is_named() {
+        let e = "nxt:/dev/does-not-exist-nxt"
+            .parse::<RobotSpec>()
+            .unwrap()
+            .start_device(&SimOptions::default())
+            .unwrap_err();
+        assert!(
+            matches!(e, RobotError::Nxt(nxt_bridge::BridgeError::NoDevice { .. })),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains("/dev/does-not-exist-nxt"), "{e}");
     }
 
     #[test]
     fn rejects_with_a_hint() {
-        for bad in ["", "simulator", "sim:", "serial:", "usb:/dev/x"] {
+        for bad in [
+            "",
+            "simulator",
+            "sim:",
+            "serial:",
+            "usb:/dev/x",
+            "nxt:",
+            "nxt-usbx",
+            "nxt",
+        ] {
             let e = bad.parse::<RobotSpec>().unwrap_err().to_string();
             assert!(
                 e.contains("use sim, sim:WORLD.toml or serial:PATH"),

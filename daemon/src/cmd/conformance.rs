@@ -4,12 +4,13 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use lad::conformance::{run_all, Probe};
-use lad::robot_spec::{open_serial, Emulator, RobotSpec, SimOptions, DEFAULT_BAUD};
+use lad::robot_spec::{open_serial, RobotSpec, SimOptions};
 
 /// Arguments of `lad conformance`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The device: `sim` (starts the emulator on a pty), `sim:WORLD.toml`, or `serial:PATH[@BAUD]`.
+    /// The device: `sim` (starts the emulator on a pty), `sim:WORLD.toml`, `serial:PATH[@BAUD]`,
+    /// or a LEGO NXT through the bridge: `nxt:PATH[?OPTIONS]`, `nxt-usb[?OPTIONS]`.
     #[arg(long)]
     pub robot: String,
 }
@@ -20,13 +21,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().context("starting the async runtime")?;
     rt.block_on(async move {
         // Real time for the emulator: the suite checks the device clock and the watchdog.
-        let (path, baud, _emulator) = match &spec {
-            RobotSpec::Sim { world } => {
-                let emu = Emulator::start(world.as_deref(), &SimOptions::default())?;
-                (emu.pty.clone(), DEFAULT_BAUD, Some(emu))
-            }
-            RobotSpec::Serial { path, baud } => (path.clone(), *baud, None),
-        };
+        let (path, baud, _emulator) = spec.start_device(&SimOptions::default())?;
         let port = open_serial(&path, baud)?;
         let mut probe = Probe::new(port);
         let (info, results) = run_all(&mut probe).await;
