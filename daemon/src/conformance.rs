@@ -49,7 +49,13 @@ pub enum ProbeError {
 impl<T: AsyncRead + AsyncWrite + Unpin> Probe<T> {
     /// Wrap a connected stream.
     pub fn new(io: T) -> Self {
-        Probe { io, acc: Accumulator::new(), seq: 0, backlog: vec![], corrupt_in: 0 }
+        Probe {
+            io,
+            acc: Accumulator::new(),
+            seq: 0,
+            backlog: vec![],
+            corrupt_in: 0,
+        }
     }
 
     /// The next sequence number to use.
@@ -67,7 +73,8 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Probe<T> {
 
     /// Frame and send a request; returns its frame so a check can send it again.
     pub async fn send(&mut self, seq: u8, command: Command) -> Result<FrameBuf, ProbeError> {
-        let frame = FrameBuf::new(&Request { seq, command }).map_err(|_| std::io::Error::other("frame too large"))?;
+        let frame = FrameBuf::new(&Request { seq, command })
+            .map_err(|_| std::io::Error::other("frame too large"))?;
         self.write(frame.as_bytes()).await?;
         Ok(frame)
     }
@@ -90,7 +97,11 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Probe<T> {
         let mut buf = [0u8; 256];
         loop {
             let n = match timeout_at(deadline, self.io.read(&mut buf)).await {
-                Err(_) => return Err(ProbeError::Silent(deadline.saturating_duration_since(Instant::now()))),
+                Err(_) => {
+                    return Err(ProbeError::Silent(
+                        deadline.saturating_duration_since(Instant::now()),
+                    ))
+                }
                 Ok(Ok(0)) => return Err(ProbeError::Disconnected),
                 Ok(Ok(n)) => n,
                 Ok(Err(e)) if e.raw_os_error() == Some(5) => return Err(ProbeError::Disconnected),
@@ -125,7 +136,8 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Probe<T> {
     pub async fn call(&mut self, command: Command) -> Result<Response, ProbeError> {
         let seq = self.next_seq();
         self.send(seq, command.clone()).await?;
-        self.recv(seq, ANSWER + Duration::from_micros(command.busy_us())).await
+        self.recv(seq, ANSWER + Duration::from_micros(command.busy_us()))
+            .await
     }
 
     /// Expect nothing at all for `wait`.
@@ -172,50 +184,119 @@ fn near(got: i32, want: i32) -> bool {
 }
 
 /// Run every check in order. `info` of the device is returned for the report header.
-pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(probe: &mut Probe<T>) -> (Option<DeviceInfo>, Vec<CheckResult>) {
+pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(
+    probe: &mut Probe<T>,
+) -> (Option<DeviceInfo>, Vec<CheckResult>) {
     let mut results = Vec::new();
     let mut info = None;
     macro_rules! check {
         ($name:expr, $section:expr, $body:expr) => {{
             let outcome: Outcome = $body;
-            results.push(CheckResult { name: $name, section: $section, outcome });
+            results.push(CheckResult {
+                name: $name,
+                section: $section,
+                outcome,
+            });
         }};
     }
     // Flush whatever a previous host left half-written.
     let _ = probe.write(&[0]).await;
 
-    check!("no session before Hello", "§6", expect_error(probe.call(Command::GetReport).await, ErrorCode::NoSession));
-    check!("ping without session", "§4.1", match probe.call(Command::Ping).await {
-        Ok(Response::Pong) => Ok("Pong".into()),
-        other => Err(format!("{other:?}")),
-    });
-    check!("version mismatch", "§6", expect_error(
-        probe.call(Command::Hello { version: PROTOCOL_VERSION + 1 }).await,
-        ErrorCode::VersionMismatch { supported: PROTOCOL_VERSION },
-    ));
-    check!("handshake", "§6", match probe.call(Command::Hello { version: PROTOCOL_VERSION }).await {
-        Ok(Response::Hello(i)) if i.version == PROTOCOL_VERSION && i.ticks_per_rev > 0 && i.max_speed > 0 => {
-            let d = format!("{:?} '{}' fw {} ({} ticks/rev, max {} ticks/s)", i.kind, i.name, i.firmware, i.ticks_per_rev, i.max_speed);
-            info = Some(i);
-            Ok(d)
+    check!(
+        "no session before Hello",
+        "§6",
+        expect_error(probe.call(Command::GetReport).await, ErrorCode::NoSession)
+    );
+    check!(
+        "ping without session",
+        "§4.1",
+        match probe.call(Command::Ping).await {
+            Ok(Response::Pong) => Ok("Pong".into()),
+            other => Err(format!("{other:?}")),
         }
-        Ok(other) => Err(format!("bad Hello reply {other:?}")),
-        Err(e) => Err(e.to_string()),
-    });
+    );
+    check!(
+        "version mismatch",
+        "§6",
+        expect_error(
+            probe
+                .call(Command::Hello {
+                    version: PROTOCOL_VERSION + 1
+                })
+                .await,
+            ErrorCode::VersionMismatch {
+                supported: PROTOCOL_VERSION
+            },
+        )
+    );
+    check!(
+        "handshake",
+        "§6",
+        match probe
+            .call(Command::Hello {
+                version: PROTOCOL_VERSION
+            })
+            .await
+        {
+            Ok(Response::Hello(i))
+                if i.version == PROTOCOL_VERSION && i.ticks_per_rev > 0 && i.max_speed > 0 =>
+            {
+                let d = format!(
+                    "{:?} '{}' fw {} ({} ticks/rev, max {} ticks/s)",
+                    i.kind, i.name, i.firmware, i.ticks_per_rev, i.max_speed
+                );
+                info = Some(i);
+                Ok(d)
+            }
+            Ok(other) => Err(format!("bad Hello reply {other:?}")),
+            Err(e) => Err(e.to_string()),
+        }
+    );
     let Some(dev) = info.clone() else {
         return (None, results);
     };
     let speed = 360.min(dev.max_speed);
-    check!("motion refused until armed", "§7", expect_error(
-        probe.call(Command::Move { left: 10, right: 10, speed }).await,
-        ErrorCode::NotArmed,
-    ));
+    check!(
+        "motion refused until armed",
+        "§7",
+        expect_error(
+            probe
+                .call(Command::Move {
+                    left: 10,
+                    right: 10,
+                    speed
+                })
+                .await,
+            ErrorCode::NotArmed,
+        )
+    );
     check!("bad arguments", "§4.2", {
-        let a = expect_error(probe.call(Command::ArmWatchdog { period_ms: 0 }).await, ErrorCode::BadArgument);
+        let a = expect_error(
+            probe.call(Command::ArmWatchdog { period_ms: 0 }).await,
+            ErrorCode::BadArgument,
+        );
         let b = probe.call(Command::ArmWatchdog { period_ms: 1000 }).await;
-        let c = expect_error(probe.call(Command::Move { left: 1, right: 1, speed: 0 }).await, ErrorCode::BadArgument);
+        let c = expect_error(
+            probe
+                .call(Command::Move {
+                    left: 1,
+                    right: 1,
+                    speed: 0,
+                })
+                .await,
+            ErrorCode::BadArgument,
+        );
         let d = match dev.max_speed.checked_add(1) {
-            Some(s) => expect_error(probe.call(Command::Move { left: 1, right: 1, speed: s }).await, ErrorCode::BadArgument),
+            Some(s) => expect_error(
+                probe
+                    .call(Command::Move {
+                        left: 1,
+                        right: 1,
+                        speed: s,
+                    })
+                    .await,
+                ErrorCode::BadArgument,
+            ),
             None => Ok(String::new()),
         };
         match (a, report(b), c, d) {
@@ -223,23 +304,48 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(probe: &mut Probe<T>) ->
             (a, b, c, d) => Err(format!("{a:?} / arm {b:?} / {c:?} / {d:?}")),
         }
     });
-    check!("report after Hello starts at zero", "§6", match report(probe.call(Command::GetReport).await) {
-        Ok(r) if r.left == 0 && r.right == 0 && r.state == MotionState::Idle => Ok("0, 0, Idle".into()),
-        Ok(r) => Err(format!("{r:?}")),
-        Err(e) => Err(e),
-    });
+    check!(
+        "report after Hello starts at zero",
+        "§6",
+        match report(probe.call(Command::GetReport).await) {
+            Ok(r) if r.left == 0 && r.right == 0 && r.state == MotionState::Idle =>
+                Ok("0, 0, Idle".into()),
+            Ok(r) => Err(format!("{r:?}")),
+            Err(e) => Err(e),
+        }
+    );
     check!("move: ticks, state, done_seq", "§4.1", {
         let mut detail = Vec::new();
         let mut err = None;
         let mut at = (0, 0);
         for (l, r) in [(45, 45), (45, 0), (0, -45), (-45, -45), (-45, 0), (0, 45)] {
             let seq = probe.next_seq();
-            let sent = probe.send(seq, Command::Move { left: l, right: r, speed }).await;
-            let busy = Duration::from_micros(Command::Move { left: l, right: r, speed }.busy_us());
+            let sent = probe
+                .send(
+                    seq,
+                    Command::Move {
+                        left: l,
+                        right: r,
+                        speed,
+                    },
+                )
+                .await;
+            let busy = Duration::from_micros(
+                Command::Move {
+                    left: l,
+                    right: r,
+                    speed,
+                }
+                .busy_us(),
+            );
             match (sent, report(probe.recv(seq, ANSWER + busy).await)) {
                 (Ok(_), Ok(rep)) => {
                     let want = (at.0 + l, at.1 + r);
-                    if !near(rep.left, want.0) || !near(rep.right, want.1) || rep.state != MotionState::Idle || rep.done_seq != seq {
+                    if !near(rep.left, want.0)
+                        || !near(rep.right, want.1)
+                        || rep.state != MotionState::Idle
+                        || rep.done_seq != seq
+                    {
                         err = Some(format!("after Move({l},{r}) from {at:?}: {rep:?}"));
                         break;
                     }
@@ -260,15 +366,29 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(probe: &mut Probe<T>) ->
     });
     check!("move takes its time on the device clock", "§4.1", {
         let a = report(probe.call(Command::GetReport).await);
-        let b = report(probe.call(Command::Move { left: 90, right: 90, speed }).await);
+        let b = report(
+            probe
+                .call(Command::Move {
+                    left: 90,
+                    right: 90,
+                    speed,
+                })
+                .await,
+        );
         match (a, b) {
             (Ok(a), Ok(b)) => {
                 let dt = b.time_us.wrapping_sub(a.time_us) as f64;
                 let want = 90.0 / f64::from(speed) * 1e6;
                 if dt >= 0.8 * want && dt <= 3.0 * want + 200_000.0 {
-                    Ok(format!("{:.0} ms for {:.0} ms of motion", dt / 1000.0, want / 1000.0))
+                    Ok(format!(
+                        "{:.0} ms for {:.0} ms of motion",
+                        dt / 1000.0,
+                        want / 1000.0
+                    ))
                 } else {
-                    Err(format!("device clock advanced {dt} µs for a {want} µs move"))
+                    Err(format!(
+                        "device clock advanced {dt} µs for a {want} µs move"
+                    ))
                 }
             }
             (a, b) => Err(format!("{a:?} {b:?}")),
@@ -277,9 +397,15 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(probe: &mut Probe<T>) ->
     check!("retransmitted command executed once", "§5", {
         let before = report(probe.call(Command::GetReport).await);
         let seq = probe.next_seq();
-        let cmd = Command::Move { left: 30, right: 30, speed };
+        let cmd = Command::Move {
+            left: 30,
+            right: 30,
+            speed,
+        };
         let frame = probe.send(seq, cmd.clone()).await;
-        let first = probe.recv(seq, ANSWER + Duration::from_micros(cmd.busy_us())).await;
+        let first = probe
+            .recv(seq, ANSWER + Duration::from_micros(cmd.busy_us()))
+            .await;
         // The host "lost" that reply and sends the very same frame again, twice.
         let mut again = Vec::new();
         if let Ok(f) = &frame {
@@ -291,11 +417,19 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(probe: &mut Probe<T>) ->
         let after = report(probe.call(Command::GetReport).await);
         match (before, report(first), after) {
             (Ok(b), Ok(f), Ok(a)) => {
-                let cached_ok = again.iter().all(|r| matches!(r, Ok(Response::Report(x)) if *x == f));
+                let cached_ok = again
+                    .iter()
+                    .all(|r| matches!(r, Ok(Response::Report(x)) if *x == f));
                 if !near(a.left - b.left, 30) || !near(a.right - b.right, 30) {
-                    Err(format!("moved {} / {} ticks, want 30 once", a.left - b.left, a.right - b.right))
+                    Err(format!(
+                        "moved {} / {} ticks, want 30 once",
+                        a.left - b.left,
+                        a.right - b.right
+                    ))
                 } else if !cached_ok {
-                    Err(format!("retransmissions not answered with the cached reply: {again:?}"))
+                    Err(format!(
+                        "retransmissions not answered with the cached reply: {again:?}"
+                    ))
                 } else {
                     Ok("moved 30 ticks once; both copies got the cached reply".into())
                 }
@@ -306,9 +440,16 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(probe: &mut Probe<T>) ->
     check!("corrupt frame ignored", "§2", {
         let before = report(probe.call(Command::GetReport).await);
         let seq = probe.next_seq();
-        let mut bytes = FrameBuf::new(&Request { seq, command: Command::Move { left: 200, right: 200, speed } })
-            .map(|f| f.as_bytes().to_vec())
-            .unwrap_or_default();
+        let mut bytes = FrameBuf::new(&Request {
+            seq,
+            command: Command::Move {
+                left: 200,
+                right: 200,
+                speed,
+            },
+        })
+        .map(|f| f.as_bytes().to_vec())
+        .unwrap_or_default();
         if bytes.len() > 4 {
             bytes[3] ^= 0x04; // one bit error inside a tick count
         }
@@ -316,12 +457,17 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(probe: &mut Probe<T>) ->
         let silent = probe.expect_silence(SILENCE).await;
         let after = report(probe.call(Command::GetReport).await);
         match (before, silent, after) {
-            (Ok(b), Ok(()), Ok(a)) if a.left == b.left && a.right == b.right => Ok("no reply, no motion".into()),
+            (Ok(b), Ok(()), Ok(a)) if a.left == b.left && a.right == b.right => {
+                Ok("no reply, no motion".into())
+            }
             (b, s, a) => Err(format!("before {b:?}, silence {s:?}, after {a:?}")),
         }
     });
     check!("garbage then resynchronisation", "§2", {
-        let junk: Vec<u8> = (0..200u32).map(|i| (i.wrapping_mul(97) % 251) as u8 | 1).chain([0]).collect();
+        let junk: Vec<u8> = (0..200u32)
+            .map(|i| (i.wrapping_mul(97) % 251) as u8 | 1)
+            .chain([0])
+            .collect();
         let _ = probe.write(&junk).await;
         match probe.call(Command::Ping).await {
             Ok(Response::Pong) => Ok("200 junk bytes, then Ping answered".into()),
@@ -340,20 +486,36 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(probe: &mut Probe<T>) ->
         }
     });
     check!("stop ends a running move, both answered", "§4.1", {
-        let before = report(probe.call(Command::GetReport).await).map(|r| r.left).unwrap_or(0);
+        let before = report(probe.call(Command::GetReport).await)
+            .map(|r| r.left)
+            .unwrap_or(0);
         let seq = probe.next_seq();
-        let long = Command::Move { left: 4 * i32::from(speed), right: 4 * i32::from(speed), speed };
+        let long = Command::Move {
+            left: 4 * i32::from(speed),
+            right: 4 * i32::from(speed),
+            speed,
+        };
         let _ = probe.send(seq, long.clone()).await;
         let stop = probe.call(Command::Stop).await;
-        let mv = probe.recv(seq, ANSWER + Duration::from_micros(long.busy_us())).await;
+        let mv = probe
+            .recv(seq, ANSWER + Duration::from_micros(long.busy_us()))
+            .await;
         match (report(stop), report(mv)) {
-            (Ok(s), Ok(m)) if s.state != MotionState::Moving && m.state != MotionState::Moving && s.done_seq == seq => {
+            (Ok(s), Ok(m))
+                if s.state != MotionState::Moving
+                    && m.state != MotionState::Moving
+                    && s.done_seq == seq =>
+            {
                 let again = report(probe.call(Command::GetReport).await);
                 match again {
-                    Ok(a) if a.left == s.left && a.right == s.right => {
-                        Ok(format!("stopped after {} of {} ticks", s.left - before, 4 * i32::from(speed)))
-                    }
-                    other => Err(format!("wheels still turning after Stop: {other:?} vs {s:?}")),
+                    Ok(a) if a.left == s.left && a.right == s.right => Ok(format!(
+                        "stopped after {} of {} ticks",
+                        s.left - before,
+                        4 * i32::from(speed)
+                    )),
+                    other => Err(format!(
+                        "wheels still turning after Stop: {other:?} vs {s:?}"
+                    )),
                 }
             }
             (s, m) => Err(format!("stop {s:?}, move {m:?}")),
@@ -361,14 +523,38 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(probe: &mut Probe<T>) ->
     });
     check!("watchdog trip and re-arm", "§7", {
         let armed = report(probe.call(Command::ArmWatchdog { period_ms: 200 }).await);
-        let go = report(probe.call(Command::SetSpeed { left: speed as i16, right: speed as i16 }).await);
+        let go = report(
+            probe
+                .call(Command::SetSpeed {
+                    left: speed as i16,
+                    right: speed as i16,
+                })
+                .await,
+        );
         tokio::time::sleep(Duration::from_millis(500)).await; // silence: the watchdog must fire
         let tripped = report(probe.call(Command::GetReport).await);
         tokio::time::sleep(Duration::from_millis(100)).await;
         let still = report(probe.call(Command::GetReport).await);
-        let refused = expect_error(probe.call(Command::Move { left: 1, right: 1, speed }).await, ErrorCode::NotArmed);
+        let refused = expect_error(
+            probe
+                .call(Command::Move {
+                    left: 1,
+                    right: 1,
+                    speed,
+                })
+                .await,
+            ErrorCode::NotArmed,
+        );
         let rearmed = report(probe.call(Command::ArmWatchdog { period_ms: 1000 }).await);
-        let moves = report(probe.call(Command::Move { left: 5, right: 5, speed }).await);
+        let moves = report(
+            probe
+                .call(Command::Move {
+                    left: 5,
+                    right: 5,
+                    speed,
+                })
+                .await,
+        );
         match (armed, go, tripped, still, refused, rearmed, moves) {
             (Ok(_), Ok(_), Ok(t), Ok(s), Ok(_), Ok(r), Ok(m))
                 if t.state == MotionState::WatchdogTripped
@@ -382,11 +568,26 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(probe: &mut Probe<T>) ->
         }
     });
     check!("Hello resets the session", "§6", {
-        let hello = probe.call(Command::Hello { version: PROTOCOL_VERSION }).await;
+        let hello = probe
+            .call(Command::Hello {
+                version: PROTOCOL_VERSION,
+            })
+            .await;
         let r = report(probe.call(Command::GetReport).await);
-        let refused = expect_error(probe.call(Command::Move { left: 1, right: 1, speed }).await, ErrorCode::NotArmed);
+        let refused = expect_error(
+            probe
+                .call(Command::Move {
+                    left: 1,
+                    right: 1,
+                    speed,
+                })
+                .await,
+            ErrorCode::NotArmed,
+        );
         match (hello, r, refused) {
-            (Ok(Response::Hello(_)), Ok(r), Ok(_)) if r.left == 0 && r.right == 0 => Ok("counters zero, watchdog disarmed".into()),
+            (Ok(Response::Hello(_)), Ok(r), Ok(_)) if r.left == 0 && r.right == 0 => {
+                Ok("counters zero, watchdog disarmed".into())
+            }
             other => Err(format!("{other:?}")),
         }
     });

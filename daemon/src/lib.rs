@@ -6,8 +6,8 @@
 //! simulation (`cmd/batch.rs`) feed the very same [`engine`].
 
 pub mod automaton;
-pub mod conformance;
 pub mod batch;
+pub mod conformance;
 pub mod engine;
 pub mod experiment;
 pub mod odometry;

@@ -11,13 +11,26 @@ fn main() {
 }
 
 fn step_move() -> Request {
-    Request { seq: 200, command: Command::Move { left: 45, right: -45, speed: 360 } }
+    Request {
+        seq: 200,
+        command: Command::Move {
+            left: 45,
+            right: -45,
+            speed: 360,
+        },
+    }
 }
 
 fn step_report() -> Reply {
     Reply {
         seq: 200,
-        response: Response::Report(Report { left: 123_456, right: -98_765, time_us: 123_456_789, state: MotionState::Idle, done_seq: 200 }),
+        response: Response::Report(Report {
+            left: 123_456,
+            right: -98_765,
+            time_us: 123_456_789,
+            state: MotionState::Idle,
+            done_seq: 200,
+        }),
     }
 }
 
@@ -66,7 +79,12 @@ impl Robot for Instant {
     fn set_speed(&mut self, _: i16, _: i16, _: u64) {}
     fn stop(&mut self, _: u64) {}
     fn sample(&mut self, now_us: u64) -> Sample {
-        Sample { left: 0, right: 0, time_us: now_us, activity: Activity::Idle }
+        Sample {
+            left: 0,
+            right: 0,
+            time_us: now_us,
+            activity: Activity::Idle,
+        }
     }
     fn max_speed(&self) -> u16 {
         1000
@@ -80,20 +98,47 @@ fn dispatcher_step(b: Bencher<'_, '_>) {
     let mut robot = Instant;
     let mut sink = 0usize;
     let mut buf = [0u8; MAX_FRAME];
-    let n = encode_frame(&Request { seq: 0, command: Command::Hello { version: 1 } }, &mut buf).unwrap();
+    let n = encode_frame(
+        &Request {
+            seq: 0,
+            command: Command::Hello { version: 1 },
+        },
+        &mut buf,
+    )
+    .unwrap();
     dev.handle_input(&buf[..n], 0, &mut robot, &mut |f: &[u8]| sink += f.len());
-    let n = encode_frame(&Request { seq: 1, command: Command::ArmWatchdog { period_ms: 60_000 } }, &mut buf).unwrap();
+    let n = encode_frame(
+        &Request {
+            seq: 1,
+            command: Command::ArmWatchdog { period_ms: 60_000 },
+        },
+        &mut buf,
+    )
+    .unwrap();
     dev.handle_input(&buf[..n], 0, &mut robot, &mut |f: &[u8]| sink += f.len());
     let frames: Vec<Vec<u8>> = (0..=255u8)
         .map(|seq| {
-            let n = encode_frame(&Request { seq, command: Command::Move { left: 45, right: 45, speed: 360 } }, &mut buf).unwrap();
+            let n = encode_frame(
+                &Request {
+                    seq,
+                    command: Command::Move {
+                        left: 45,
+                        right: 45,
+                        speed: 360,
+                    },
+                },
+                &mut buf,
+            )
+            .unwrap();
             buf[..n].to_vec()
         })
         .collect();
     let mut i = 2usize;
     b.bench_local(|| {
         i = i.wrapping_add(1);
-        dev.handle_input(&frames[i % 256], 0, &mut robot, &mut |f: &[u8]| sink += f.len());
+        dev.handle_input(&frames[i % 256], 0, &mut robot, &mut |f: &[u8]| {
+            sink += f.len()
+        });
     });
     black_box(sink);
 }

@@ -37,7 +37,10 @@ impl core::fmt::Display for ClientError {
         match self {
             ClientError::Disconnected => f.write_str("the device disconnected"),
             ClientError::Timeout { command, attempts } => {
-                write!(f, "the device did not answer {command} ({attempts} attempts)")
+                write!(
+                    f,
+                    "the device did not answer {command} ({attempts} attempts)"
+                )
             }
             ClientError::Device(code) => write!(f, "the device refused the request: {code}"),
             ClientError::Unexpected(r) => write!(f, "unexpected reply from the device: {r:?}"),
@@ -54,7 +57,9 @@ const EIO: i32 = 5;
 
 fn io_error(e: std::io::Error) -> ClientError {
     use std::io::ErrorKind::*;
-    if e.raw_os_error() == Some(EIO) || matches!(e.kind(), UnexpectedEof | BrokenPipe | ConnectionReset) {
+    if e.raw_os_error() == Some(EIO)
+        || matches!(e.kind(), UnexpectedEof | BrokenPipe | ConnectionReset)
+    {
         ClientError::Disconnected
     } else {
         ClientError::Io(e)
@@ -88,7 +93,14 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
     /// Wrap a connected byte stream.
     pub fn new(io: T, config: LinkConfig) -> Self {
         let now = Instant::now();
-        Client { io, link: HostLink::new(config, 1), epoch: now, last_tx: now, keepalive: None, buf: Box::new([0; 512]) }
+        Client {
+            io,
+            link: HostLink::new(config, 1),
+            epoch: now,
+            last_tx: now,
+            keepalive: None,
+            buf: Box::new([0; 512]),
+        }
     }
 
     /// Link counters.
@@ -110,7 +122,9 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
     /// watchdog period, so a long `Move` does not trip the watchdog.
     pub async fn request(&mut self, command: Command) -> Result<Response, ClientError> {
         let name = command_name(&command);
-        let seq = self.link.send(command).map_err(|LinkError::Busy| ClientError::Io(std::io::Error::other("too many requests in flight")))?;
+        let seq = self.link.send(command).map_err(|LinkError::Busy| {
+            ClientError::Io(std::io::Error::other("too many requests in flight"))
+        })?;
         let attempts_before = self.link.stats().retransmitted;
         loop {
             self.flush().await?;
@@ -119,13 +133,19 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
                     LinkEvent::Reply { seq: s, response } if s == seq => return Ok(response),
                     LinkEvent::TimedOut { seq: s } if s == seq => {
                         let attempts = 1 + self.link.stats().retransmitted - attempts_before;
-                        return Err(ClientError::Timeout { command: name, attempts });
+                        return Err(ClientError::Timeout {
+                            command: name,
+                            attempts,
+                        });
                     }
                     // Replies to keep-alive pings, and corruption notices (counted in stats).
                     _ => {}
                 }
             }
-            let mut deadline = self.link.next_deadline().map(|us| self.epoch + Duration::from_micros(us));
+            let mut deadline = self
+                .link
+                .next_deadline()
+                .map(|us| self.epoch + Duration::from_micros(us));
             if let Some(k) = self.keepalive {
                 let ping_at = self.last_tx + k / 2;
                 deadline = Some(deadline.map_or(ping_at, |d| d.min(ping_at)));
@@ -157,7 +177,9 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
         let mut wrote = false;
         loop {
             let now = self.now_us();
-            let Some(frame) = self.link.poll_transmit(now) else { break };
+            let Some(frame) = self.link.poll_transmit(now) else {
+                break;
+            };
             let frame = frame.to_vec();
             self.io.write_all(&frame).await.map_err(io_error)?;
             wrote = true;
@@ -196,7 +218,12 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
     }
 
     /// A tick-limited move; returns the report sent when it ended.
-    pub async fn move_wheels(&mut self, left: i32, right: i32, speed: u16) -> Result<Report, ClientError> {
+    pub async fn move_wheels(
+        &mut self,
+        left: i32,
+        right: i32,
+        speed: u16,
+    ) -> Result<Report, ClientError> {
         self.report_of(Command::Move { left, right, speed }).await
     }
 

@@ -133,7 +133,10 @@ mod tests {
 
     #[test]
     fn malformed() {
-        assert_eq!(decode_in_place(&mut [0x05, 0x11]), Err(CobsError::Truncated));
+        assert_eq!(
+            decode_in_place(&mut [0x05, 0x11]),
+            Err(CobsError::Truncated)
+        );
         assert_eq!(decode_in_place(&mut [0x02, 0x00]), Err(CobsError::ZeroCode));
         assert_eq!(decode_in_place(&mut [0x00]), Err(CobsError::ZeroCode));
     }

@@ -20,7 +20,10 @@ pub struct FrameCodec<In> {
 impl<In> FrameCodec<In> {
     /// A fresh codec.
     pub fn new() -> Self {
-        FrameCodec { acc: Accumulator::new(), _in: core::marker::PhantomData }
+        FrameCodec {
+            acc: Accumulator::new(),
+            _in: core::marker::PhantomData,
+        }
     }
 }
 
@@ -46,8 +49,12 @@ impl<In, Out: Serialize> Encoder<Out> for FrameCodec<In> {
 
     fn encode(&mut self, item: Out, dst: &mut BytesMut) -> Result<(), Self::Error> {
         let mut buf = [0u8; MAX_FRAME];
-        let n = encode_frame(&item, &mut buf)
-            .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidInput, "message too large for a frame"))?;
+        let n = encode_frame(&item, &mut buf).map_err(|_| {
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                "message too large for a frame",
+            )
+        })?;
         dst.extend_from_slice(&buf[..n]);
         Ok(())
     }

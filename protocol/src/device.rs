@@ -175,7 +175,13 @@ impl Dispatcher {
                     // The CRC is good, so the host sent something we do not know. If the
                     // sequence number at its head decodes, tell the host so.
                     if let Ok((seq, _)) = postcard::take_from_bytes::<u8>(&payload[..len]) {
-                        self.reply(Reply { seq, response: Response::Error(ErrorCode::UnknownMessage) }, out);
+                        self.reply(
+                            Reply {
+                                seq,
+                                response: Response::Error(ErrorCode::UnknownMessage),
+                            },
+                            out,
+                        );
                     }
                 }
             }
@@ -200,7 +206,11 @@ impl Dispatcher {
     /// The latest time by which [`poll`](Self::poll) must run next.
     pub fn next_deadline<R: Robot>(&self, robot: &R) -> Option<u64> {
         let watchdog = self.armed_us.map(|p| self.last_rx_us + p + 1);
-        let motion = if self.pending_move.is_some() { robot.next_event_us() } else { None };
+        let motion = if self.pending_move.is_some() {
+            robot.next_event_us()
+        } else {
+            None
+        };
         match (watchdog, motion) {
             (Some(a), Some(b)) => Some(a.min(b)),
             (a, b) => a.or(b),
@@ -225,7 +235,13 @@ impl Dispatcher {
         self.done_seq = 0;
     }
 
-    fn on_request<R: Robot>(&mut self, req: Request, now_us: u64, robot: &mut R, out: &mut impl FnMut(&[u8])) {
+    fn on_request<R: Robot>(
+        &mut self,
+        req: Request,
+        now_us: u64,
+        robot: &mut R,
+        out: &mut impl FnMut(&[u8]),
+    ) {
         let Request { seq, command } = req;
         if let Command::Hello { version } = command {
             // Always executed: a new host must be able to start over whatever came before.
@@ -236,14 +252,26 @@ impl Dispatcher {
             if version != PROTOCOL_VERSION {
                 self.session = false;
                 let supported = PROTOCOL_VERSION;
-                return self.reply(Reply { seq, response: Response::Error(ErrorCode::VersionMismatch { supported }) }, out);
+                return self.reply(
+                    Reply {
+                        seq,
+                        response: Response::Error(ErrorCode::VersionMismatch { supported }),
+                    },
+                    out,
+                );
             }
             self.session = true;
             self.window.check_and_mark(seq);
             let s = robot.sample(now_us);
             self.origin = (s.left, s.right);
             let info = robot.info();
-            return self.reply(Reply { seq, response: Response::Hello(info) }, out);
+            return self.reply(
+                Reply {
+                    seq,
+                    response: Response::Hello(info),
+                },
+                out,
+            );
         }
         match self.window.check_and_mark(seq) {
             SeqCheck::Stale => {
@@ -312,7 +340,12 @@ impl Dispatcher {
         self.reply(Reply { seq, response }, out);
     }
 
-    fn finish_move_if_done<R: Robot>(&mut self, now_us: u64, robot: &mut R, out: &mut impl FnMut(&[u8])) {
+    fn finish_move_if_done<R: Robot>(
+        &mut self,
+        now_us: u64,
+        robot: &mut R,
+        out: &mut impl FnMut(&[u8]),
+    ) {
         if self.pending_move.is_some() && robot.sample(now_us).activity != Activity::Moving {
             self.finish_move(now_us, robot, out);
         }
@@ -323,7 +356,13 @@ impl Dispatcher {
         if let Some(seq) = self.pending_move.take() {
             self.done_seq = seq;
             let report = self.report(robot.sample(now_us));
-            self.reply(Reply { seq, response: Response::Report(report) }, out);
+            self.reply(
+                Reply {
+                    seq,
+                    response: Response::Report(report),
+                },
+                out,
+            );
         }
     }
 

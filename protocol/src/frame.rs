@@ -55,7 +55,10 @@ impl core::fmt::Display for FrameError {
             FrameError::Cobs => f.write_str("invalid COBS encoding"),
             FrameError::TooShort => f.write_str("frame too short"),
             FrameError::Crc { received, computed } => {
-                write!(f, "CRC mismatch (frame says {received:#06x}, computed {computed:#06x})")
+                write!(
+                    f,
+                    "CRC mismatch (frame says {received:#06x}, computed {computed:#06x})"
+                )
             }
             FrameError::Decode => f.write_str("CRC good but payload is not a known message"),
             FrameError::Overflow => write!(f, "frame longer than {MAX_FRAME} bytes"),
@@ -187,14 +190,21 @@ impl Default for Accumulator {
 
 impl core::fmt::Debug for Accumulator {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("Accumulator").field("len", &self.len).field("overflowed", &self.overflowed).finish()
+        f.debug_struct("Accumulator")
+            .field("len", &self.len)
+            .field("overflowed", &self.overflowed)
+            .finish()
     }
 }
 
 impl Accumulator {
     /// An empty accumulator.
     pub const fn new() -> Self {
-        Accumulator { buf: [0; MAX_FRAME], len: 0, overflowed: false }
+        Accumulator {
+            buf: [0; MAX_FRAME],
+            len: 0,
+            overflowed: false,
+        }
     }
 
     /// Forget any partial frame (after a reconnect, say).
@@ -317,7 +327,14 @@ mod tests {
 
     #[test]
     fn chunked_feeding_yields_the_same_frame() {
-        let req = Request { seq: 200, command: Command::Move { left: -45, right: 45, speed: 360 } };
+        let req = Request {
+            seq: 200,
+            command: Command::Move {
+                left: -45,
+                right: 45,
+                speed: 360,
+            },
+        };
         let bytes = frame_of(&req);
         for chunk in [1usize, 7, 32] {
             let mut acc = Accumulator::new();
@@ -331,36 +348,74 @@ mod tests {
 
     #[test]
     fn corrupted_byte_is_a_crc_error_and_the_next_frame_survives() {
-        let req = Request { seq: 7, command: Command::Move { left: 45, right: 45, speed: 360 } };
+        let req = Request {
+            seq: 7,
+            command: Command::Move {
+                left: 45,
+                right: 45,
+                speed: 360,
+            },
+        };
         let mut bytes = frame_of(&req);
         // Flip one payload bit inside the frame (not the code byte, not the delimiter).
         bytes[3] ^= 0x01;
-        let good = frame_of(&Request { seq: 8, command: Command::Ping });
+        let good = frame_of(&Request {
+            seq: 8,
+            command: Command::Ping,
+        });
         bytes.extend_from_slice(&good);
         let mut acc = Accumulator::new();
         let got = collect(&mut acc, &bytes);
         assert_eq!(got.len(), 2);
-        assert!(matches!(got[0], Err(FrameError::Crc { .. })), "{:?}", got[0]);
-        assert_eq!(got[1], Ok(Request { seq: 8, command: Command::Ping }));
+        assert!(
+            matches!(got[0], Err(FrameError::Crc { .. })),
+            "{:?}",
+            got[0]
+        );
+        assert_eq!(
+            got[1],
+            Ok(Request {
+                seq: 8,
+                command: Command::Ping
+            })
+        );
     }
 
     #[test]
     fn overflow_then_resync() {
         let mut bytes = vec![0x55u8; MAX_FRAME * 2];
         bytes.push(0);
-        let good = frame_of(&Request { seq: 1, command: Command::Stop });
+        let good = frame_of(&Request {
+            seq: 1,
+            command: Command::Stop,
+        });
         bytes.extend_from_slice(&good);
         let mut acc = Accumulator::new();
         let got = collect(&mut acc, &bytes);
-        assert_eq!(got, vec![Err(FrameError::Overflow), Ok(Request { seq: 1, command: Command::Stop })]);
+        assert_eq!(
+            got,
+            vec![
+                Err(FrameError::Overflow),
+                Ok(Request {
+                    seq: 1,
+                    command: Command::Stop
+                })
+            ]
+        );
     }
 
     #[test]
     fn empty_frames_are_skipped_and_short_ones_reported() {
         let mut acc = Accumulator::new();
         assert_eq!(collect(&mut acc, &[0, 0, 0]), vec![]);
-        assert_eq!(collect(&mut acc, &[0x02, 0x11, 0x00]), vec![Err(FrameError::TooShort)]);
-        assert_eq!(collect(&mut acc, &[0x05, 0x11, 0x00]), vec![Err(FrameError::Cobs)]);
+        assert_eq!(
+            collect(&mut acc, &[0x02, 0x11, 0x00]),
+            vec![Err(FrameError::TooShort)]
+        );
+        assert_eq!(
+            collect(&mut acc, &[0x05, 0x11, 0x00]),
+            vec![Err(FrameError::Cobs)]
+        );
     }
 
     #[test]

@@ -29,7 +29,10 @@ impl Default for LinkConfig {
     fn default() -> Self {
         // 100 ms is far above a pty or USB round trip (~0.1 ms) and a Bluetooth one (~30 ms);
         // 5 retries ride out bursts of damaged frames while reporting a dead device in < 1 s.
-        LinkConfig { timeout_us: 100_000, max_retries: 5 }
+        LinkConfig {
+            timeout_us: 100_000,
+            max_retries: 5,
+        }
     }
 }
 
@@ -134,7 +137,11 @@ impl HostLink {
 
     /// Queue a command; returns the sequence number its reply will carry.
     pub fn send(&mut self, command: Command) -> Result<u8, LinkError> {
-        let slot = self.in_flight.iter().position(Option::is_none).ok_or(LinkError::Busy)?;
+        let slot = self
+            .in_flight
+            .iter()
+            .position(Option::is_none)
+            .ok_or(LinkError::Busy)?;
         let seq = self.next_seq;
         let timeout_us = self.config.timeout_us + command.busy_us();
         let frame = FrameBuf::new(&Request { seq, command }).map_err(|_| LinkError::Busy)?;
@@ -178,7 +185,11 @@ impl HostLink {
 
     /// When [`handle_timeout`](Self::handle_timeout) must next run.
     pub fn next_deadline(&self) -> Option<u64> {
-        self.in_flight.iter().flatten().filter_map(|f| f.deadline_us).min()
+        self.in_flight
+            .iter()
+            .flatten()
+            .filter_map(|f| f.deadline_us)
+            .min()
     }
 
     /// Retransmit or fail requests whose deadline has passed.
@@ -210,12 +221,21 @@ impl HostLink {
                 Feed::Consumed => return,
                 Feed::Frame { msg, remaining } => {
                     rest = remaining;
-                    let slot = self.in_flight.iter_mut().find(|s| s.as_ref().is_some_and(|f| f.seq == msg.seq));
+                    let slot = self
+                        .in_flight
+                        .iter_mut()
+                        .find(|s| s.as_ref().is_some_and(|f| f.seq == msg.seq));
                     match slot {
                         Some(slot) => {
                             *slot = None;
                             self.stats.replies += 1;
-                            push(&mut self.events, LinkEvent::Reply { seq: msg.seq, response: msg.response });
+                            push(
+                                &mut self.events,
+                                LinkEvent::Reply {
+                                    seq: msg.seq,
+                                    response: msg.response,
+                                },
+                            );
                         }
                         None => self.stats.unmatched += 1,
                     }

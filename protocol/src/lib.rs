@@ -9,15 +9,14 @@ pub mod host;
 pub mod message;
 pub mod robot;
 
-
 #[cfg(feature = "tokio")]
 pub mod client;
+#[cfg(feature = "tokio")]
+pub mod codec;
 #[cfg(feature = "pty")]
 pub mod faults;
 #[cfg(feature = "pty")]
 pub mod pty;
-#[cfg(feature = "tokio")]
-pub mod codec;
 
 pub use frame::{Accumulator, Feed, FrameError, MAX_FRAME, MAX_PAYLOAD};
 pub use message::*;

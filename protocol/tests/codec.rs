@@ -12,8 +12,18 @@ use tokio_util::codec::FramedRead;
 async fn partial_and_corrupt_frames_do_not_end_the_stream() {
     let (mut tx, rx) = tokio::io::duplex(64);
     let mut frames = FramedRead::new(rx, FrameCodec::<Request>::new());
-    let a = Request { seq: 1, command: Command::Move { left: 45, right: 0, speed: 360 } };
-    let b = Request { seq: 2, command: Command::Stop };
+    let a = Request {
+        seq: 1,
+        command: Command::Move {
+            left: 45,
+            right: 0,
+            speed: 360,
+        },
+    };
+    let b = Request {
+        seq: 2,
+        command: Command::Stop,
+    };
     let fa = FrameBuf::new(&a).unwrap();
     let mut bad = FrameBuf::new(&b).unwrap().as_bytes().to_vec();
     bad[2] ^= 0x80;
@@ -29,7 +39,13 @@ async fn partial_and_corrupt_frames_do_not_end_the_stream() {
         tx.write_all(fb.as_bytes()).await.unwrap();
     });
     assert_eq!(frames.next().await.unwrap().unwrap(), Ok(a));
-    assert!(matches!(frames.next().await.unwrap().unwrap(), Err(FrameError::Crc { .. })));
+    assert!(matches!(
+        frames.next().await.unwrap().unwrap(),
+        Err(FrameError::Crc { .. })
+    ));
     assert_eq!(frames.next().await.unwrap().unwrap(), Ok(b));
-    assert!(frames.next().await.is_none(), "stream ends only when the writer closes");
+    assert!(
+        frames.next().await.is_none(),
+        "stream ends only when the writer closes"
+    );
 }

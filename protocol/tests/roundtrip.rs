@@ -13,7 +13,11 @@ fn command() -> impl Strategy<Value = Command> {
     prop_oneof![
         any::<u16>().prop_map(|version| Command::Hello { version }),
         any::<u16>().prop_map(|period_ms| Command::ArmWatchdog { period_ms }),
-        (any::<i32>(), any::<i32>(), any::<u16>()).prop_map(|(left, right, speed)| Command::Move { left, right, speed }),
+        (any::<i32>(), any::<i32>(), any::<u16>()).prop_map(|(left, right, speed)| Command::Move {
+            left,
+            right,
+            speed
+        }),
         (any::<i16>(), any::<i16>()).prop_map(|(left, right)| Command::SetSpeed { left, right }),
         Just(Command::Stop),
         Just(Command::GetReport),
@@ -22,13 +26,22 @@ fn command() -> impl Strategy<Value = Command> {
 }
 
 fn state() -> impl Strategy<Value = MotionState> {
-    prop_oneof![Just(MotionState::Idle), Just(MotionState::Moving), Just(MotionState::Stalled), Just(MotionState::WatchdogTripped)]
+    prop_oneof![
+        Just(MotionState::Idle),
+        Just(MotionState::Moving),
+        Just(MotionState::Stalled),
+        Just(MotionState::WatchdogTripped)
+    ]
 }
 
 fn response() -> impl Strategy<Value = Response> {
     let info = (
         any::<u16>(),
-        prop_oneof![Just(DeviceKind::Emulator), Just(DeviceKind::Nxt), Just(DeviceKind::Custom)],
+        prop_oneof![
+            Just(DeviceKind::Emulator),
+            Just(DeviceKind::Nxt),
+            Just(DeviceKind::Custom)
+        ],
         name(),
         name(),
         any::<u16>(),
@@ -38,20 +51,36 @@ fn response() -> impl Strategy<Value = Response> {
         any::<u8>(),
         any::<Option<u16>>(),
     )
-        .prop_map(|(version, kind, name, firmware, ticks_per_rev, r, t, max_speed, caps, battery_mv)| DeviceInfo {
-            version,
-            kind,
-            name,
-            firmware,
-            ticks_per_rev,
-            wheel_radius_um: r,
-            axle_track_um: t,
-            max_speed,
-            capabilities: Capabilities(caps),
-            battery_mv,
+        .prop_map(
+            |(version, kind, name, firmware, ticks_per_rev, r, t, max_speed, caps, battery_mv)| {
+                DeviceInfo {
+                    version,
+                    kind,
+                    name,
+                    firmware,
+                    ticks_per_rev,
+                    wheel_radius_um: r,
+                    axle_track_um: t,
+                    max_speed,
+                    capabilities: Capabilities(caps),
+                    battery_mv,
+                }
+            },
+        );
+    let report = (
+        any::<i32>(),
+        any::<i32>(),
+        any::<u32>(),
+        state(),
+        any::<u8>(),
+    )
+        .prop_map(|(left, right, time_us, state, done_seq)| Report {
+            left,
+            right,
+            time_us,
+            state,
+            done_seq,
         });
-    let report = (any::<i32>(), any::<i32>(), any::<u32>(), state(), any::<u8>())
-        .prop_map(|(left, right, time_us, state, done_seq)| Report { left, right, time_us, state, done_seq });
     let error = prop_oneof![
         Just(ErrorCode::UnknownMessage),
         Just(ErrorCode::BadArgument),
@@ -59,11 +88,19 @@ fn response() -> impl Strategy<Value = Response> {
         any::<u16>().prop_map(|supported| ErrorCode::VersionMismatch { supported }),
         Just(ErrorCode::NoSession),
     ];
-    prop_oneof![info.prop_map(Response::Hello), report.prop_map(Response::Report), Just(Response::Pong), error.prop_map(Response::Error)]
+    prop_oneof![
+        info.prop_map(Response::Hello),
+        report.prop_map(Response::Report),
+        Just(Response::Pong),
+        error.prop_map(Response::Error)
+    ]
 }
 
 /// Feed `bytes` in chunks of `chunk` and collect everything the accumulator yields.
-fn receive<T: serde::de::DeserializeOwned>(bytes: &[u8], chunk: usize) -> Vec<Result<T, FrameError>> {
+fn receive<T: serde::de::DeserializeOwned>(
+    bytes: &[u8],
+    chunk: usize,
+) -> Vec<Result<T, FrameError>> {
     let mut acc = Accumulator::new();
     let mut out = Vec::new();
     for piece in bytes.chunks(chunk.max(1)) {

@@ -65,7 +65,16 @@ impl Robot for Motors {
             (lerp(self.from.0, self.to.0), lerp(self.from.1, self.to.1))
         };
         let moving = now_us < self.t1 || self.speeds.is_some();
-        Sample { left: l, right: r, time_us: now_us, activity: if moving { Activity::Moving } else { Activity::Idle } }
+        Sample {
+            left: l,
+            right: r,
+            time_us: now_us,
+            activity: if moving {
+                Activity::Moving
+            } else {
+                Activity::Idle
+            },
+        }
     }
     fn max_speed(&self) -> u16 {
         1000
@@ -86,7 +95,13 @@ struct Bench {
 
 impl Bench {
     fn new() -> Self {
-        Bench { host: HostLink::new(LinkConfig::default(), 1), dev: Dispatcher::new(), robot: Motors::default(), now: 0, to_host: vec![] }
+        Bench {
+            host: HostLink::new(LinkConfig::default(), 1),
+            dev: Dispatcher::new(),
+            robot: Motors::default(),
+            now: 0,
+            to_host: vec![],
+        }
     }
 
     /// Frames the host wants to send now.
@@ -100,13 +115,18 @@ impl Bench {
 
     fn to_device(&mut self, frame: &[u8]) {
         let out = &mut self.to_host;
-        self.dev.handle_input(frame, self.now, &mut self.robot, &mut |f: &[u8]| out.push(f.to_vec()));
+        self.dev
+            .handle_input(frame, self.now, &mut self.robot, &mut |f: &[u8]| {
+                out.push(f.to_vec())
+            });
     }
 
     fn advance(&mut self, us: u64) {
         self.now += us;
         let out = &mut self.to_host;
-        self.dev.poll(self.now, &mut self.robot, &mut |f: &[u8]| out.push(f.to_vec()));
+        self.dev.poll(self.now, &mut self.robot, &mut |f: &[u8]| {
+            out.push(f.to_vec())
+        });
         self.host.handle_timeout(self.now);
     }
 
@@ -137,8 +157,16 @@ impl Bench {
     }
 
     fn open(&mut self) {
-        assert!(matches!(self.call(Command::Hello { version: PROTOCOL_VERSION }), Response::Hello(_)));
-        assert!(matches!(self.call(Command::ArmWatchdog { period_ms: 500 }), Response::Report(_)));
+        assert!(matches!(
+            self.call(Command::Hello {
+                version: PROTOCOL_VERSION
+            }),
+            Response::Hello(_)
+        ));
+        assert!(matches!(
+            self.call(Command::ArmWatchdog { period_ms: 500 }),
+            Response::Report(_)
+        ));
     }
 }
 
@@ -152,31 +180,90 @@ fn report(r: Response) -> Report {
 #[test]
 fn requests_need_session_and_armed_watchdog() {
     let mut b = Bench::new();
-    assert_eq!(b.call(Command::GetReport), Response::Error(ErrorCode::NoSession));
-    assert_eq!(b.call(Command::Ping), Response::Pong, "ping works without a session");
-    assert!(matches!(b.call(Command::Stop), Response::Report(_)), "stop works without a session");
-    assert!(matches!(b.call(Command::Hello { version: 1 }), Response::Hello(_)));
-    assert_eq!(b.call(Command::Move { left: 45, right: 45, speed: 360 }), Response::Error(ErrorCode::NotArmed));
-    assert_eq!(b.call(Command::ArmWatchdog { period_ms: 0 }), Response::Error(ErrorCode::BadArgument));
-    assert!(matches!(b.call(Command::ArmWatchdog { period_ms: 500 }), Response::Report(_)));
-    assert_eq!(b.call(Command::Move { left: 45, right: 45, speed: 0 }), Response::Error(ErrorCode::BadArgument));
-    assert_eq!(b.call(Command::Move { left: 45, right: 45, speed: 1001 }), Response::Error(ErrorCode::BadArgument));
-    assert_eq!(b.call(Command::SetSpeed { left: -1001, right: 0 }), Response::Error(ErrorCode::BadArgument));
+    assert_eq!(
+        b.call(Command::GetReport),
+        Response::Error(ErrorCode::NoSession)
+    );
+    assert_eq!(
+        b.call(Command::Ping),
+        Response::Pong,
+        "ping works without a session"
+    );
+    assert!(
+        matches!(b.call(Command::Stop), Response::Report(_)),
+        "stop works without a session"
+    );
+    assert!(matches!(
+        b.call(Command::Hello { version: 1 }),
+        Response::Hello(_)
+    ));
+    assert_eq!(
+        b.call(Command::Move {
+            left: 45,
+            right: 45,
+            speed: 360
+        }),
+        Response::Error(ErrorCode::NotArmed)
+    );
+    assert_eq!(
+        b.call(Command::ArmWatchdog { period_ms: 0 }),
+        Response::Error(ErrorCode::BadArgument)
+    );
+    assert!(matches!(
+        b.call(Command::ArmWatchdog { period_ms: 500 }),
+        Response::Report(_)
+    ));
+    assert_eq!(
+        b.call(Command::Move {
+            left: 45,
+            right: 45,
+            speed: 0
+        }),
+        Response::Error(ErrorCode::BadArgument)
+    );
+    assert_eq!(
+        b.call(Command::Move {
+            left: 45,
+            right: 45,
+            speed: 1001
+        }),
+        Response::Error(ErrorCode::BadArgument)
+    );
+    assert_eq!(
+        b.call(Command::SetSpeed {
+            left: -1001,
+            right: 0
+        }),
+        Response::Error(ErrorCode::BadArgument)
+    );
     assert_eq!(b.robot.moves_started, 0);
 }
 
 #[test]
 fn version_mismatch_is_a_typed_error_and_leaves_no_session() {
     let mut b = Bench::new();
-    assert_eq!(b.call(Command::Hello { version: 2 }), Response::Error(ErrorCode::VersionMismatch { supported: 1 }));
-    assert_eq!(b.call(Command::GetReport), Response::Error(ErrorCode::NoSession));
+    assert_eq!(
+        b.call(Command::Hello { version: 2 }),
+        Response::Error(ErrorCode::VersionMismatch { supported: 1 })
+    );
+    assert_eq!(
+        b.call(Command::GetReport),
+        Response::Error(ErrorCode::NoSession)
+    );
 }
 
 #[test]
 fn move_reply_is_deferred_until_the_motion_ends() {
     let mut b = Bench::new();
     b.open();
-    let seq = b.host.send(Command::Move { left: 45, right: -45, speed: 360 }).unwrap();
+    let seq = b
+        .host
+        .send(Command::Move {
+            left: 45,
+            right: -45,
+            speed: 360,
+        })
+        .unwrap();
     for f in b.host_tx() {
         b.to_device(&f);
     }
@@ -186,20 +273,37 @@ fn move_reply_is_deferred_until_the_motion_ends() {
     b.advance(25_000);
     b.deliver_to_host();
     match b.host.poll_event() {
-        Some(LinkEvent::Reply { seq: s, response: Response::Report(r) }) => {
+        Some(LinkEvent::Reply {
+            seq: s,
+            response: Response::Report(r),
+        }) => {
             assert_eq!(s, seq);
-            assert_eq!((r.left, r.right, r.state, r.done_seq), (45, -45, MotionState::Idle, seq));
+            assert_eq!(
+                (r.left, r.right, r.state, r.done_seq),
+                (45, -45, MotionState::Idle, seq)
+            );
         }
         other => panic!("{other:?}"),
     }
-    assert_eq!(b.host.stats().retransmitted, 0, "the Move timeout includes its duration");
+    assert_eq!(
+        b.host.stats().retransmitted,
+        0,
+        "the Move timeout includes its duration"
+    );
 }
 
 #[test]
 fn retransmitted_move_is_executed_once() {
     let mut b = Bench::new();
     b.open();
-    let seq = b.host.send(Command::Move { left: 90, right: 90, speed: 900 }).unwrap();
+    let seq = b
+        .host
+        .send(Command::Move {
+            left: 90,
+            right: 90,
+            speed: 900,
+        })
+        .unwrap();
     let frames = b.host_tx();
     for f in &frames {
         b.to_device(f);
@@ -217,7 +321,11 @@ fn retransmitted_move_is_executed_once() {
     assert_eq!(b.to_host.len(), 2, "each copy is answered from the cache");
     b.deliver_to_host();
     assert!(matches!(b.host.poll_event(), Some(LinkEvent::Reply { seq: s, .. }) if s == seq));
-    assert_eq!(b.host.stats().unmatched, 1, "the second cached reply matches nothing");
+    assert_eq!(
+        b.host.stats().unmatched,
+        1,
+        "the second cached reply matches nothing"
+    );
     assert_eq!(b.host.stats().retransmitted, 1);
     assert_eq!(b.dev.stats().duplicates, 2);
     let r = report(b.call(Command::GetReport));
@@ -228,7 +336,13 @@ fn retransmitted_move_is_executed_once() {
 fn duplicate_of_a_running_move_is_ignored_not_restarted() {
     let mut b = Bench::new();
     b.open();
-    b.host.send(Command::Move { left: 360, right: 360, speed: 360 }).unwrap();
+    b.host
+        .send(Command::Move {
+            left: 360,
+            right: 360,
+            speed: 360,
+        })
+        .unwrap();
     let f = b.host_tx();
     b.to_device(&f[0]);
     b.advance(500_000);
@@ -260,10 +374,25 @@ fn reordered_requests_within_the_window_are_both_executed() {
 fn stale_sequence_numbers_are_dropped() {
     let mut b = Bench::new();
     b.open();
-    let old = FrameBuf::new(&Request { seq: 3, command: Command::Move { left: 45, right: 45, speed: 360 } }).unwrap();
+    let old = FrameBuf::new(&Request {
+        seq: 3,
+        command: Command::Move {
+            left: 45,
+            right: 45,
+            speed: 360,
+        },
+    })
+    .unwrap();
     // Move the window 100 ahead.
     for seq in 10..110u8 {
-        b.to_device(FrameBuf::new(&Request { seq, command: Command::Ping }).unwrap().as_bytes());
+        b.to_device(
+            FrameBuf::new(&Request {
+                seq,
+                command: Command::Ping,
+            })
+            .unwrap()
+            .as_bytes(),
+        );
     }
     b.to_host.clear();
     b.to_device(old.as_bytes());
@@ -276,7 +405,13 @@ fn stale_sequence_numbers_are_dropped() {
 fn corrupted_command_is_never_executed() {
     let mut b = Bench::new();
     b.open();
-    b.host.send(Command::Move { left: 45, right: 45, speed: 360 }).unwrap();
+    b.host
+        .send(Command::Move {
+            left: 45,
+            right: 45,
+            speed: 360,
+        })
+        .unwrap();
     let mut f = b.host_tx().remove(0);
     f[4] ^= 0x10; // a bit error in a tick count
     b.to_device(&f);
@@ -296,7 +431,13 @@ fn unknown_message_gets_a_typed_error_echoing_seq() {
     let mut acc = lad_protocol::Accumulator::new();
     match acc.feed::<Reply>(&f) {
         lad_protocol::Feed::Frame { msg, .. } => {
-            assert_eq!(msg, Reply { seq: 42, response: Response::Error(ErrorCode::UnknownMessage) })
+            assert_eq!(
+                msg,
+                Reply {
+                    seq: 42,
+                    response: Response::Error(ErrorCode::UnknownMessage)
+                }
+            )
         }
         other => panic!("{other:?}"),
     }
@@ -306,7 +447,13 @@ fn unknown_message_gets_a_typed_error_echoing_seq() {
 fn watchdog_trips_stops_and_requires_rearm() {
     let mut b = Bench::new();
     b.open(); // armed at 500 ms
-    assert!(matches!(b.call(Command::SetSpeed { left: 200, right: 200 }), Response::Report(_)));
+    assert!(matches!(
+        b.call(Command::SetSpeed {
+            left: 200,
+            right: 200
+        }),
+        Response::Report(_)
+    ));
     let stops = b.robot.stops;
     b.advance(400_000);
     assert_eq!(b.robot.stops, stops, "not yet");
@@ -315,18 +462,42 @@ fn watchdog_trips_stops_and_requires_rearm() {
     assert_eq!(b.dev.stats().watchdog_trips, 1);
     let r = report(b.call(Command::GetReport));
     assert_eq!(r.state, MotionState::WatchdogTripped);
-    assert_eq!(b.call(Command::SetSpeed { left: 1, right: 1 }), Response::Error(ErrorCode::NotArmed));
-    assert_eq!(b.call(Command::Move { left: 1, right: 1, speed: 10 }), Response::Error(ErrorCode::NotArmed));
+    assert_eq!(
+        b.call(Command::SetSpeed { left: 1, right: 1 }),
+        Response::Error(ErrorCode::NotArmed)
+    );
+    assert_eq!(
+        b.call(Command::Move {
+            left: 1,
+            right: 1,
+            speed: 10
+        }),
+        Response::Error(ErrorCode::NotArmed)
+    );
     let r = report(b.call(Command::ArmWatchdog { period_ms: 500 }));
     assert_eq!(r.state, MotionState::Idle, "re-arming clears the trip");
-    assert!(matches!(b.call(Command::Move { left: 1, right: 1, speed: 10 }), Response::Report(_)));
+    assert!(matches!(
+        b.call(Command::Move {
+            left: 1,
+            right: 1,
+            speed: 10
+        }),
+        Response::Report(_)
+    ));
 }
 
 #[test]
 fn watchdog_trip_answers_the_pending_move() {
     let mut b = Bench::new();
     b.open();
-    let seq = b.host.send(Command::Move { left: 3600, right: 3600, speed: 360 }).unwrap();
+    let seq = b
+        .host
+        .send(Command::Move {
+            left: 3600,
+            right: 3600,
+            speed: 360,
+        })
+        .unwrap();
     for f in b.host_tx() {
         b.to_device(&f);
     }
@@ -334,7 +505,10 @@ fn watchdog_trip_answers_the_pending_move() {
     assert_eq!(b.robot.stops, 2, "Hello stopped once, the watchdog once");
     b.deliver_to_host();
     match b.host.poll_event() {
-        Some(LinkEvent::Reply { seq: s, response: Response::Report(r) }) => {
+        Some(LinkEvent::Reply {
+            seq: s,
+            response: Response::Report(r),
+        }) => {
             assert_eq!(s, seq);
             assert_eq!(r.state, MotionState::WatchdogTripped);
             assert!(r.left > 0 && r.left < 3600, "cut short: {}", r.left);
@@ -347,7 +521,14 @@ fn watchdog_trip_answers_the_pending_move() {
 fn stop_ends_a_running_move_and_both_are_answered() {
     let mut b = Bench::new();
     b.open();
-    let mv = b.host.send(Command::Move { left: 3600, right: 3600, speed: 360 }).unwrap();
+    let mv = b
+        .host
+        .send(Command::Move {
+            left: 3600,
+            right: 3600,
+            speed: 360,
+        })
+        .unwrap();
     for f in b.host_tx() {
         b.to_device(&f);
     }
@@ -382,9 +563,27 @@ fn silent_device_times_out_after_bounded_retries() {
 fn hello_resets_counters_and_forgets_old_sequence_numbers() {
     let mut b = Bench::new();
     b.open();
-    report(b.call(Command::Move { left: 45, right: 45, speed: 900 }));
-    assert!(matches!(b.call(Command::Hello { version: 1 }), Response::Hello(_)));
+    report(b.call(Command::Move {
+        left: 45,
+        right: 45,
+        speed: 900,
+    }));
+    assert!(matches!(
+        b.call(Command::Hello { version: 1 }),
+        Response::Hello(_)
+    ));
     let r = report(b.call(Command::GetReport));
-    assert_eq!((r.left, r.right, r.done_seq), (0, 0, 0), "a new session counts from zero");
-    assert_eq!(b.call(Command::Move { left: 45, right: 45, speed: 900 }), Response::Error(ErrorCode::NotArmed));
+    assert_eq!(
+        (r.left, r.right, r.done_seq),
+        (0, 0, 0),
+        "a new session counts from zero"
+    );
+    assert_eq!(
+        b.call(Command::Move {
+            left: 45,
+            right: 45,
+            speed: 900
+        }),
+        Response::Error(ErrorCode::NotArmed)
+    );
 }

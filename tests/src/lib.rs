@@ -20,7 +20,10 @@ pub fn bin(name: &str) -> PathBuf {
             return p;
         }
     }
-    panic!("binary {name} not found next to {}: run the tests with `cargo test --workspace`", exe.display());
+    panic!(
+        "binary {name} not found next to {}: run the tests with `cargo test --workspace`",
+        exe.display()
+    );
 }
 
 /// A `sim-device` process, killed when dropped.
@@ -40,8 +43,14 @@ impl SimDevice {
             .spawn()
             .expect("sim-device starts");
         let mut line = String::new();
-        BufReader::new(child.stdout.take().expect("stdout")).read_line(&mut line).expect("first line");
-        let pty = line.strip_prefix("pty: ").unwrap_or_else(|| panic!("first line was {line:?}")).trim_end().into();
+        BufReader::new(child.stdout.take().expect("stdout"))
+            .read_line(&mut line)
+            .expect("first line");
+        let pty = line
+            .strip_prefix("pty: ")
+            .unwrap_or_else(|| panic!("first line was {line:?}"))
+            .trim_end()
+            .into();
         SimDevice { child, pty }
     }
 
@@ -65,14 +74,22 @@ impl Drop for SimDevice {
 
 /// A current-thread tokio runtime for a test.
 pub fn runtime() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_current_thread().enable_all().build().expect("runtime")
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime")
 }
 
 /// A fresh temporary directory under the target directory (emptied at the start of each use,
 /// kept afterwards for inspection).
 pub fn temp_dir(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
-    let base = exe.ancestors().nth(2).expect("target dir").join("e2e-tmp").join(name);
+    let base = exe
+        .ancestors()
+        .nth(2)
+        .expect("target dir")
+        .join("e2e-tmp")
+        .join(name);
     let _ = std::fs::remove_dir_all(&base);
     std::fs::create_dir_all(&base).expect("create temp dir");
     base

@@ -12,15 +12,33 @@ use serde_json::Value;
 /// host can die in the middle of one.
 fn long_actions(dir: &std::path::Path) -> std::path::PathBuf {
     let p = dir.join("long.toml");
-    std::fs::write(&p, "base = 1\nname = \"long actions\"\n[actions]\nticks = 3600\nspeed = 360\n").unwrap();
+    std::fs::write(
+        &p,
+        "base = 1\nname = \"long actions\"\n[actions]\nticks = 3600\nspeed = 360\n",
+    )
+    .unwrap();
     p
 }
 
 /// Start `lad run` against a device and return it once it has opened the session (it prints
 /// the device line on stderr right after the handshake, before arming and moving).
-fn start_lad(robot: &str, experiment: &std::path::Path, out: &std::path::Path, watchdog_ms: u32) -> (std::process::Child, Instant) {
+fn start_lad(
+    robot: &str,
+    experiment: &std::path::Path,
+    out: &std::path::Path,
+    watchdog_ms: u32,
+) -> (std::process::Child, Instant) {
     let mut lad = Command::new(bin("lad"))
-        .args(["run", "--robot", robot, "--seed", "1", "--watchdog-ms", &watchdog_ms.to_string(), "--experiment"])
+        .args([
+            "run",
+            "--robot",
+            robot,
+            "--seed",
+            "1",
+            "--watchdog-ms",
+            &watchdog_ms.to_string(),
+            "--experiment",
+        ])
         .arg(experiment)
         .arg("--out")
         .arg(out)
@@ -28,7 +46,9 @@ fn start_lad(robot: &str, experiment: &std::path::Path, out: &std::path::Path, w
         .spawn()
         .unwrap();
     let mut line = String::new();
-    BufReader::new(lad.stderr.take().unwrap()).read_line(&mut line).unwrap();
+    BufReader::new(lad.stderr.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
     assert!(line.contains("lad run:"), "unexpected first line {line:?}");
     (lad, Instant::now())
 }
@@ -48,19 +68,35 @@ fn host_killed_mid_motion_the_device_stops_within_its_watchdog_period() {
     // The watchdog ends the motion; the emulator logs the pose and ticks where it stopped.
     let started = Instant::now();
     let line = loop {
-        if let Some(l) = std::fs::read_to_string(&truth).ok().and_then(|t| t.lines().next().map(str::to_owned)) {
+        if let Some(l) = std::fs::read_to_string(&truth)
+            .ok()
+            .and_then(|t| t.lines().next().map(str::to_owned))
+        {
             break l;
         }
-        assert!(started.elapsed() < Duration::from_secs(5), "the motion never ended: the robot ran away");
+        assert!(
+            started.elapsed() < Duration::from_secs(5),
+            "the motion never ended: the robot ran away"
+        );
         std::thread::yield_now();
     };
     let v: Value = serde_json::from_str(&line).unwrap();
-    let ticks = v["left"].as_i64().unwrap().abs().max(v["right"].as_i64().unwrap().abs());
-    assert!(ticks > 0 && ticks < 3600, "the motion was cut short: {ticks} ticks");
+    let ticks = v["left"]
+        .as_i64()
+        .unwrap()
+        .abs()
+        .max(v["right"].as_i64().unwrap().abs());
+    assert!(
+        ticks > 0 && ticks < 3600,
+        "the motion was cut short: {ticks} ticks"
+    );
     // It ran at 360 ticks/s from (at the earliest) the handshake: no longer than until the
     // kill plus one watchdog period, with 150 ms for scheduling.
     let ran = Duration::from_secs_f64(ticks as f64 / 360.0);
-    assert!(ran <= killed_after + Duration::from_millis(200 + 150), "ran {ran:?}, host killed after {killed_after:?}");
+    assert!(
+        ran <= killed_after + Duration::from_millis(200 + 150),
+        "ran {ran:?}, host killed after {killed_after:?}"
+    );
     drop(dev);
 }
 
@@ -71,7 +107,17 @@ fn device_killed_mid_run_is_detected_and_the_files_stay_valid() {
     let out = dir.join("out");
     let robot = format!("serial:{}", dev.pty.display());
     let mut lad = Command::new(bin("lad"))
-        .args(["run", "--robot", &robot, "--experiment", "3", "--seed", "2", "--quiet", "--out"])
+        .args([
+            "run",
+            "--robot",
+            &robot,
+            "--experiment",
+            "3",
+            "--seed",
+            "2",
+            "--quiet",
+            "--out",
+        ])
         .arg(&out)
         .stderr(Stdio::piped())
         .spawn()
@@ -79,7 +125,10 @@ fn device_killed_mid_run_is_detected_and_the_files_stay_valid() {
     let log = out.join("trajectory.jsonl");
     let started = Instant::now();
     while std::fs::read_to_string(&log).map_or(0, |t| t.lines().count()) < 3 {
-        assert!(started.elapsed() < Duration::from_secs(30), "no steps logged");
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "no steps logged"
+        );
         std::thread::yield_now();
     }
     let killed = Instant::now();
@@ -87,14 +136,22 @@ fn device_killed_mid_run_is_detected_and_the_files_stay_valid() {
     let status = lad.wait().unwrap();
     let detected = killed.elapsed();
     assert!(!status.success());
-    assert!(detected < Duration::from_secs(1), "took {detected:?} to notice");
+    assert!(
+        detected < Duration::from_secs(1),
+        "took {detected:?} to notice"
+    );
     let mut err = String::new();
     std::io::Read::read_to_string(&mut lad.stderr.take().unwrap(), &mut err).unwrap();
     assert!(err.contains("disconnected"), "{err}");
     assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
     // Every line is a complete step, and the summary agrees.
-    let lines: Vec<Value> = std::fs::read_to_string(&log).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
-    let summary: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let lines: Vec<Value> = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["steps"].as_u64().unwrap(), lines.len() as u64);
     assert_eq!(summary["reached"], Value::Bool(false));
 }
@@ -104,14 +161,27 @@ fn lad_killed_mid_run_leaves_a_valid_log() {
     let dir = temp_dir("kill-lad");
     let out = dir.join("out");
     let mut lad = Command::new(bin("lad"))
-        .args(["run", "--robot", "sim", "--experiment", "3", "--seed", "4", "--quiet", "--out"])
+        .args([
+            "run",
+            "--robot",
+            "sim",
+            "--experiment",
+            "3",
+            "--seed",
+            "4",
+            "--quiet",
+            "--out",
+        ])
         .arg(&out)
         .spawn()
         .unwrap();
     let log = out.join("trajectory.jsonl");
     let started = Instant::now();
     while std::fs::read_to_string(&log).map_or(0, |t| t.lines().count()) < 5 {
-        assert!(started.elapsed() < Duration::from_secs(30), "no steps logged");
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "no steps logged"
+        );
         std::thread::yield_now();
     }
     lad.kill().unwrap();
@@ -119,7 +189,8 @@ fn lad_killed_mid_run_leaves_a_valid_log() {
     let text = std::fs::read_to_string(&log).unwrap();
     assert!(text.ends_with('\n'), "the last line is complete");
     for (i, l) in text.lines().enumerate() {
-        let v: Value = serde_json::from_str(l).unwrap_or_else(|e| panic!("line {}: {e}: {l}", i + 1));
+        let v: Value =
+            serde_json::from_str(l).unwrap_or_else(|e| panic!("line {}: {e}: {l}", i + 1));
         assert_eq!(v["step"].as_u64().unwrap(), i as u64 + 1);
     }
 }

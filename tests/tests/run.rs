@@ -17,7 +17,16 @@ fn lines(path: &Path) -> Vec<Value> {
 
 fn lad_run(out: &Path, experiment: &str, seed: u64) {
     let status = Command::new(bin("lad"))
-        .args(["run", "--robot", "sim", "--time-scale", "0", "--quiet", "--experiment", experiment])
+        .args([
+            "run",
+            "--robot",
+            "sim",
+            "--time-scale",
+            "0",
+            "--quiet",
+            "--experiment",
+            experiment,
+        ])
         .args(["--seed", &seed.to_string(), "--out"])
         .arg(out)
         .status()
@@ -34,18 +43,40 @@ fn live_equals_batch(experiment: u8, seed: u64) {
     let live = lines(&out.join("trajectory.jsonl"));
     let exp = Experiment::preset(experiment).unwrap();
     let trace = lad::batch::trace_episode(&exp, seed, 0).unwrap();
-    assert_eq!(live.len(), trace.records.len(), "experiment {experiment}: number of steps");
+    assert_eq!(
+        live.len(),
+        trace.records.len(),
+        "experiment {experiment}: number of steps"
+    );
     for (l, r) in live.iter().zip(&trace.records) {
         let want = serde_json::to_value(r).unwrap();
-        for key in ["step", "action", "response", "probabilities", "pose", "distance", "ticks", "stalled"] {
-            assert_eq!(l[key], want[key], "experiment {experiment}, step {}: {key}", r.step);
+        for key in [
+            "step",
+            "action",
+            "response",
+            "probabilities",
+            "pose",
+            "distance",
+            "ticks",
+            "stalled",
+        ] {
+            assert_eq!(
+                l[key], want[key],
+                "experiment {experiment}, step {}: {key}",
+                r.step
+            );
         }
     }
     // The emulator's truth log matches the batch physics' true poses too.
     let truth = lines(&out.join("truth.jsonl"));
     assert_eq!(truth.len(), trace.truth.len());
     for (i, (t, p)) in truth.iter().zip(&trace.truth).enumerate() {
-        assert_eq!((t["x"].as_f64().unwrap(), t["y"].as_f64().unwrap()), (p.x, p.y), "truth at step {}", i + 1);
+        assert_eq!(
+            (t["x"].as_f64().unwrap(), t["y"].as_f64().unwrap()),
+            (p.x, p.y),
+            "truth at step {}",
+            i + 1
+        );
     }
 }
 
@@ -63,7 +94,8 @@ fn live_and_batch_agree_with_obstacles_experiment_4() {
 fn run_writes_summary_and_pictures() {
     let out = temp_dir("run-files");
     lad_run(&out, "1", 3);
-    let summary: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["reached"], Value::Bool(true), "{summary}");
     assert_eq!(summary["device"]["kind"], "Emulator");
     assert_eq!(summary["seed"], 3);
@@ -72,10 +104,16 @@ fn run_writes_summary_and_pictures() {
     assert_eq!(lines(&out.join("trajectory.jsonl")).len() as u64, steps);
     assert!(summary["final_distance"].as_f64().unwrap() <= 2.0);
     let bytes = summary["link"]["bytes_per_step"].as_f64().unwrap();
-    assert!(bytes > 20.0 && bytes <= 32.0, "wire bytes per step: {bytes}");
+    assert!(
+        bytes > 20.0 && bytes <= 32.0,
+        "wire bytes per step: {bytes}"
+    );
     for svg in ["trajectory.svg", "probabilities.svg"] {
         let text = std::fs::read_to_string(out.join(svg)).unwrap();
-        assert!(text.starts_with("<svg") || text.starts_with("<?xml"), "{svg}");
+        assert!(
+            text.starts_with("<svg") || text.starts_with("<?xml"),
+            "{svg}"
+        );
         assert!(text.trim_end().ends_with("</svg>"), "{svg}");
     }
 }
@@ -85,7 +123,17 @@ fn ctrl_c_stops_and_completes_the_files() {
     let out = temp_dir("run-sigint");
     // Real time, so the run is still going when the signal comes.
     let mut child = Command::new(bin("lad"))
-        .args(["run", "--robot", "sim", "--quiet", "--experiment", "3", "--seed", "5", "--out"])
+        .args([
+            "run",
+            "--robot",
+            "sim",
+            "--quiet",
+            "--experiment",
+            "3",
+            "--seed",
+            "5",
+            "--out",
+        ])
         .arg(&out)
         .spawn()
         .unwrap();
@@ -97,10 +145,15 @@ fn ctrl_c_stops_and_completes_the_files() {
         std::thread::yield_now();
     }
     let pid = child.id().to_string();
-    assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    assert!(Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .unwrap()
+        .success());
     let status = child.wait().unwrap();
     assert_eq!(status.code(), Some(130), "interrupted exit code");
-    let summary: Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["interrupted"], Value::Bool(true));
     let steps = lines(&log).len() as u64; // every line parses
     assert_eq!(summary["steps"].as_u64().unwrap(), steps);
@@ -111,17 +164,33 @@ fn ctrl_c_stops_and_completes_the_files() {
 fn bad_input_gets_one_line_errors() {
     let out = temp_dir("run-bad");
     let cases: [(&[&str], &str); 4] = [
-        (&["--robot", "usb:/dev/x"], "use sim, sim:WORLD.toml or serial:PATH"),
-        (&["--robot", "serial:/dev/does-not-exist-lad"], "does not exist"),
+        (
+            &["--robot", "usb:/dev/x"],
+            "use sim, sim:WORLD.toml or serial:PATH",
+        ),
+        (
+            &["--robot", "serial:/dev/does-not-exist-lad"],
+            "does not exist",
+        ),
         (&["--robot", "sim", "--experiment", "9"], "experiment"),
         (&["--robot", "sim", "--episodes", "0"], "--episodes 0"),
     ];
     for (args, want) in cases {
-        let o = Command::new(bin("lad")).arg("run").args(args).arg("--out").arg(&out).output().unwrap();
+        let o = Command::new(bin("lad"))
+            .arg("run")
+            .args(args)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success(), "{args:?}");
         assert!(err.contains(want), "{args:?}: {err}");
-        assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: one line: {err}");
+        assert_eq!(
+            err.trim_end().lines().count(),
+            1,
+            "{args:?}: one line: {err}"
+        );
         assert!(!err.contains("panicked"), "{err}");
     }
 }

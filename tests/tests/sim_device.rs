@@ -40,7 +40,11 @@ fn handshake_moves_and_closed_form_kinematics() {
         // Action 2 (right-forward): left wheel only, a pivot about the right wheel.
         let r = client.move_wheels(45, 0, 360).await.unwrap();
         assert_eq!((r.left, r.right), (90, 45));
-        assert!(r.time_us >= 250_000, "device clock covers both moves: {}", r.time_us);
+        assert!(
+            r.time_us >= 250_000,
+            "device clock covers both moves: {}",
+            r.time_us
+        );
         // Action 4 (backward).
         let r = client.move_wheels(-45, -45, 360).await.unwrap();
         assert_eq!((r.left, r.right), (45, 0));
@@ -50,22 +54,40 @@ fn handshake_moves_and_closed_form_kinematics() {
     assert_eq!(lines.len(), 3, "one truth line per motion");
     let pose = |i: usize| {
         let l = &lines[i];
-        (l["x"].as_f64().unwrap(), l["y"].as_f64().unwrap(), l["theta"].as_f64().unwrap())
+        (
+            l["x"].as_f64().unwrap(),
+            l["y"].as_f64().unwrap(),
+            l["theta"].as_f64().unwrap(),
+        )
     };
     // Closed form of Eq. 9, written out here independently of the emulator's code.
     let quarter = std::f64::consts::FRAC_PI_4; // 45 ticks of 360 = π/4 rad of wheel
     let d1 = C * quarter;
     let (x, y, th) = pose(0);
-    assert!(x.abs() < 1e-9 && (y - d1).abs() < 1e-9 && th.abs() < 1e-9, "forward: {:?}", pose(0));
+    assert!(
+        x.abs() < 1e-9 && (y - d1).abs() < 1e-9 && th.abs() < 1e-9,
+        "forward: {:?}",
+        pose(0)
+    );
     // Pivot on the right wheel: the centre moves on a circle of radius b/2.
     let dth = -C * quarter / B;
     let (x2, y2) = ((B / 2.0) * (1.0 - dth.cos()), d1 + (B / 2.0) * (-dth).sin());
     let (x, y, th) = pose(1);
-    assert!((x - x2).abs() < 1e-9 && (y - y2).abs() < 1e-9 && (th - dth).abs() < 1e-9, "pivot: {:?} want {:?}", pose(1), (x2, y2, dth));
+    assert!(
+        (x - x2).abs() < 1e-9 && (y - y2).abs() < 1e-9 && (th - dth).abs() < 1e-9,
+        "pivot: {:?} want {:?}",
+        pose(1),
+        (x2, y2, dth)
+    );
     // Backward along the new heading θ: Δ = −d·(−sin θ, cos θ).
     let (x3, y3) = (x2 + d1 * dth.sin(), y2 - d1 * dth.cos());
     let (x, y, _) = pose(2);
-    assert!((x - x3).abs() < 1e-9 && (y - y3).abs() < 1e-9, "backward: {:?} want {:?}", pose(2), (x3, y3));
+    assert!(
+        (x - x3).abs() < 1e-9 && (y - y3).abs() < 1e-9,
+        "backward: {:?} want {:?}",
+        pose(2),
+        (x3, y3)
+    );
 }
 
 #[test]
@@ -73,14 +95,36 @@ fn retransmitted_move_over_the_pty_is_executed_once() {
     let emu = SimDevice::spawn(&["--time-scale", "0"]);
     runtime().block_on(async {
         let mut p = Probe::new(open_serial(&emu.pty, 115_200).unwrap());
-        assert!(matches!(p.call(Command::Hello { version: 1 }).await.unwrap(), Response::Hello(_)));
-        assert!(matches!(p.call(Command::ArmWatchdog { period_ms: 1000 }).await.unwrap(), Response::Report(_)));
+        assert!(matches!(
+            p.call(Command::Hello { version: 1 }).await.unwrap(),
+            Response::Hello(_)
+        ));
+        assert!(matches!(
+            p.call(Command::ArmWatchdog { period_ms: 1000 })
+                .await
+                .unwrap(),
+            Response::Report(_)
+        ));
         let seq = p.next_seq();
-        let frame = p.send(seq, Command::Move { left: 45, right: 45, speed: 360 }).await.unwrap();
+        let frame = p
+            .send(
+                seq,
+                Command::Move {
+                    left: 45,
+                    right: 45,
+                    speed: 360,
+                },
+            )
+            .await
+            .unwrap();
         let first = p.recv(seq, Duration::from_secs(2)).await.unwrap();
         for _ in 0..3 {
             p.write(frame.as_bytes()).await.unwrap();
-            assert_eq!(p.recv(seq, Duration::from_secs(2)).await.unwrap(), first, "cached reply");
+            assert_eq!(
+                p.recv(seq, Duration::from_secs(2)).await.unwrap(),
+                first,
+                "cached reply"
+            );
         }
         match p.call(Command::GetReport).await.unwrap() {
             Response::Report(r) => assert_eq!((r.left, r.right), (45, 45), "one move, not four"),
@@ -94,9 +138,25 @@ fn watchdog_stops_the_motors_when_the_host_falls_silent() {
     let emu = SimDevice::spawn(&[]); // real time: the watchdog is about wall-clock silence
     runtime().block_on(async {
         let mut p = Probe::new(open_serial(&emu.pty, 115_200).unwrap());
-        assert!(matches!(p.call(Command::Hello { version: 1 }).await.unwrap(), Response::Hello(_)));
-        assert!(matches!(p.call(Command::ArmWatchdog { period_ms: 100 }).await.unwrap(), Response::Report(_)));
-        assert!(matches!(p.call(Command::SetSpeed { left: 300, right: 300 }).await.unwrap(), Response::Report(_)));
+        assert!(matches!(
+            p.call(Command::Hello { version: 1 }).await.unwrap(),
+            Response::Hello(_)
+        ));
+        assert!(matches!(
+            p.call(Command::ArmWatchdog { period_ms: 100 })
+                .await
+                .unwrap(),
+            Response::Report(_)
+        ));
+        assert!(matches!(
+            p.call(Command::SetSpeed {
+                left: 300,
+                right: 300
+            })
+            .await
+            .unwrap(),
+            Response::Report(_)
+        ));
         // Say nothing for three periods; the device must not say anything either.
         p.expect_silence(Duration::from_millis(300)).await.unwrap();
         let a = match p.call(Command::GetReport).await.unwrap() {
@@ -105,14 +165,27 @@ fn watchdog_stops_the_motors_when_the_host_falls_silent() {
         };
         assert_eq!(a.state, MotionState::WatchdogTripped);
         // The wheels ran for about one period (300 ticks/s × 0.1 s = 30), then stopped.
-        assert!(a.left > 0 && a.left <= 60, "ran {} ticks before the trip", a.left);
+        assert!(
+            a.left > 0 && a.left <= 60,
+            "ran {} ticks before the trip",
+            a.left
+        );
         p.expect_silence(Duration::from_millis(100)).await.unwrap();
         let b = match p.call(Command::GetReport).await.unwrap() {
             Response::Report(r) => r,
             other => panic!("{other:?}"),
         };
-        assert_eq!((b.left, b.right), (a.left, a.right), "nothing moves after the trip");
-        assert_eq!(p.call(Command::SetSpeed { left: 1, right: 1 }).await.unwrap(), Response::Error(ErrorCode::NotArmed));
+        assert_eq!(
+            (b.left, b.right),
+            (a.left, a.right),
+            "nothing moves after the trip"
+        );
+        assert_eq!(
+            p.call(Command::SetSpeed { left: 1, right: 1 })
+                .await
+                .unwrap(),
+            Response::Error(ErrorCode::NotArmed)
+        );
     });
 }
 
@@ -128,9 +201,16 @@ fn second_host_gets_busy_port() {
 
 #[track_caller]
 fn conformance_passes(robot: &str) {
-    let out = std::process::Command::new(bin("lad")).args(["conformance", "--robot", robot]).output().unwrap();
+    let out = std::process::Command::new(bin("lad"))
+        .args(["conformance", "--robot", robot])
+        .output()
+        .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "conformance failed:\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "conformance failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(stdout.contains(" passed, 0 failed"), "{stdout}");
     assert!(!stdout.contains("FAIL"), "{stdout}");
 }

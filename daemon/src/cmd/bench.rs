@@ -31,8 +31,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let spec: RobotSpec = args.robot.parse()?;
     let exp = Experiment::preset(1)?;
     let config = exp.engine_config();
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().context("starting the async runtime")?;
-    let sim = SimOptions { time_scale: 0.0, ..SimOptions::default() };
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    let sim = SimOptions {
+        time_scale: 0.0,
+        ..SimOptions::default()
+    };
     let (lat, wall, bytes) = rt.block_on(async {
         let mut c = spec.connect(&sim, LinkConfig::default())?;
         c.client.hello().await?;
@@ -56,8 +62,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     bytes_at_start = s.bytes_sent + s.bytes_received;
                 }
                 let t = Instant::now();
-                let rep = c.client.move_wheels(motion.left, motion.right, motion.speed).await?;
-                let next = engine.advance((rep.left, rep.right), rep.state == lad_protocol::MotionState::Stalled);
+                let rep = c
+                    .client
+                    .move_wheels(motion.left, motion.right, motion.speed)
+                    .await?;
+                let next = engine.advance(
+                    (rep.left, rep.right),
+                    rep.state == lad_protocol::MotionState::Stalled,
+                );
                 if done >= 200 {
                     latencies.push(t.elapsed().as_secs_f64() * 1e6);
                 }
@@ -70,18 +82,31 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         let wall = started.map_or(0.0, |s| s.elapsed().as_secs_f64());
         let s = c.client.stats();
-        let bytes = (s.bytes_sent + s.bytes_received - bytes_at_start) as f64 / f64::from(args.steps.max(1));
+        let bytes = (s.bytes_sent + s.bytes_received - bytes_at_start) as f64
+            / f64::from(args.steps.max(1));
         let _ = c.client.stop().await;
         anyhow::Ok((latencies, wall, bytes))
     })?;
     let stats = Stats::of(lat.iter().copied());
     let p99 = percentile(&lat, 0.99);
-    println!("lad bench: {} automaton steps, experiment 1, {} (fast mode), one host thread", args.steps, args.robot);
-    println!("  throughput      {:>10.0} steps/s", f64::from(args.steps) / wall.max(1e-9));
-    println!("  step latency    median {:.1} µs, p90 {:.1} µs, p99 {:.1} µs, max {:.1} µs", stats.median, stats.p90, p99, stats.max);
+    println!(
+        "lad bench: {} automaton steps, experiment 1, {} (fast mode), one host thread",
+        args.steps, args.robot
+    );
+    println!(
+        "  throughput      {:>10.0} steps/s",
+        f64::from(args.steps) / wall.max(1e-9)
+    );
+    println!(
+        "  step latency    median {:.1} µs, p90 {:.1} µs, p99 {:.1} µs, max {:.1} µs",
+        stats.median, stats.p90, p99, stats.max
+    );
     println!("  wire            {bytes:.1} bytes per step (Move + Report, both directions)");
     if let Some(kb) = lad::resources::peak_rss_kb() {
-        println!("  peak RSS        {:.1} MB (lad and the in-process emulator)", kb as f64 / 1024.0);
+        println!(
+            "  peak RSS        {:.1} MB (lad and the in-process emulator)",
+            kb as f64 / 1024.0
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

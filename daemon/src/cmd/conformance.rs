@@ -18,14 +18,22 @@ pub struct Args {
 /// Run the suite, print the table, fail if any check fails.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let spec: RobotSpec = args.robot.parse()?;
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().context("starting the async runtime")?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
     rt.block_on(async move {
         // Real time for the emulator: the suite checks the device clock and the watchdog.
         let (path, baud, _emulator) = spec.start_device(&SimOptions::default())?;
         let port = open_serial(&path, baud)?;
         let mut probe = Probe::new(port);
         let (info, results) = run_all(&mut probe).await;
-        println!("lad conformance: protocol v{} against {} ({})", lad_protocol::PROTOCOL_VERSION, args.robot, path.display());
+        println!(
+            "lad conformance: protocol v{} against {} ({})",
+            lad_protocol::PROTOCOL_VERSION,
+            args.robot,
+            path.display()
+        );
         if let Some(i) = &info {
             println!("device: {:?} '{}' firmware {}", i.kind, i.name, i.firmware);
         }
@@ -44,6 +52,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         println!();
         println!("{} passed, {} failed", results.len() - failed, failed);
-        Ok(if failed == 0 && info.is_some() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+        Ok(if failed == 0 && info.is_some() {
+            ExitCode::SUCCESS
+        } else {
+            ExitCode::FAILURE
+        })
     })
 }

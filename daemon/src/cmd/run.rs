@@ -142,14 +142,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         bail!("--episodes 0: use at least 1 episode");
     }
     if !(args.time_scale >= 0.0 && args.time_scale.is_finite()) {
-        bail!("--time-scale {}: use 1 for real time or 0 for fast mode", args.time_scale);
+        bail!(
+            "--time-scale {}: use 1 for real time or 0 for fast mode",
+            args.time_scale
+        );
     }
     if args.watchdog_ms == 0 {
         bail!("--watchdog-ms 0: use a period of at least 1 ms (500 is a good default)");
     }
     prepare_dir(&args.out)?;
     let log_path = args.out.join("trajectory.jsonl");
-    let log = File::create(&log_path).with_context(|| format!("cannot create {}", log_path.display()))?;
+    let log =
+        File::create(&log_path).with_context(|| format!("cannot create {}", log_path.display()))?;
     let is_sim = matches!(spec, RobotSpec::Sim { .. });
     let truth_log = if is_sim {
         let p = args.out.join("truth.jsonl");
@@ -170,7 +174,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         link: LinkCounters::default(),
         last_episode: None,
     };
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().context("starting the async runtime")?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
     let result = rt.block_on(drive(&args, &spec, &exp, seed, &mut st));
     let interrupted = matches!(result, Ok(End::Interrupted));
     // Files are completed whatever happened; an error is reported after that.
@@ -178,17 +185,28 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     match result {
         Ok(End::Finished) => Ok(ExitCode::SUCCESS),
         Ok(End::Interrupted) => {
-            eprintln!("lad run: interrupted; motors stopped, files in {} are complete", args.out.display());
+            eprintln!(
+                "lad run: interrupted; motors stopped, files in {} are complete",
+                args.out.display()
+            );
             Ok(ExitCode::from(130))
         }
-        Err(e) => Err(e.context(format!("run stopped; files in {} are valid up to the last completed step", args.out.display()))),
+        Err(e) => Err(e.context(format!(
+            "run stopped; files in {} are valid up to the last completed step",
+            args.out.display()
+        ))),
     }
 }
 
 /// Write the emulator's world for an episode: the experiment's physics (or the world file
 /// given as `sim:WORLD.toml`, which wins) plus this episode's obstacles, starting at the
 /// experiment's start pose; exactly what batch mode simulates.
-fn write_world(dir: &Path, exp: &Experiment, user_world: Option<&Path>, episode: &Episode) -> anyhow::Result<PathBuf> {
+fn write_world(
+    dir: &Path,
+    exp: &Experiment,
+    user_world: Option<&Path>,
+    episode: &Episode,
+) -> anyhow::Result<PathBuf> {
     let mut world = match user_world {
         Some(p) => {
             let mut w = sim_device::world::load(p)?;
@@ -197,13 +215,29 @@ fn write_world(dir: &Path, exp: &Experiment, user_world: Option<&Path>, episode:
         }
         None => base_world(exp)?,
     };
-    world.obstacles.extend(episode.obstacles.iter().map(|d| sim_device::physics::Obstacle::Disc { x: d.x, y: d.y, r: d.r }));
+    world.obstacles.extend(
+        episode
+            .obstacles
+            .iter()
+            .map(|d| sim_device::physics::Obstacle::Disc {
+                x: d.x,
+                y: d.y,
+                r: d.r,
+            }),
+    );
     let path = dir.join(".world.toml");
-    std::fs::write(&path, sim_device::world::to_toml(&world)).with_context(|| format!("cannot write {}", path.display()))?;
+    std::fs::write(&path, sim_device::world::to_toml(&world))
+        .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(path)
 }
 
-async fn drive(args: &Args, spec: &RobotSpec, exp: &Experiment, seed: u64, st: &mut State) -> anyhow::Result<End> {
+async fn drive(
+    args: &Args,
+    spec: &RobotSpec,
+    exp: &Experiment,
+    seed: u64,
+    st: &mut State,
+) -> anyhow::Result<End> {
     use tokio::signal::unix::{signal, SignalKind};
     // Installed once, up front, so a signal between two steps is not lost.
     let mut sigint = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
@@ -229,19 +263,32 @@ async fn drive(args: &Args, spec: &RobotSpec, exp: &Experiment, seed: u64, st: &
                 ..SimOptions::default()
             };
             let spec = match spec {
-                RobotSpec::Sim { world } => RobotSpec::Sim { world: Some(write_world(&st.dir, exp, world.as_deref(), &episode)?) },
+                RobotSpec::Sim { world } => RobotSpec::Sim {
+                    world: Some(write_world(&st.dir, exp, world.as_deref(), &episode)?),
+                },
                 other => other.clone(),
             };
             let mut c = spec.connect(&sim, LinkConfig::default())?;
             let info = c.client.hello().await.map_err(|e| link_error(e, &c))?;
             if !args.quiet {
-                eprintln!("lad run: {} '{}' firmware {} on {}", kind(&info), info.name, info.firmware, c.path.display());
+                eprintln!(
+                    "lad run: {} '{}' firmware {} on {}",
+                    kind(&info),
+                    info.name,
+                    info.firmware,
+                    c.path.display()
+                );
             }
             st.device = Some(info);
-            c.client.arm(args.watchdog_ms).await.map_err(|e| link_error(e, &c))?;
+            c.client
+                .arm(args.watchdog_ms)
+                .await
+                .map_err(|e| link_error(e, &c))?;
             conn = Some(c);
         }
-        let Some(c) = conn.as_mut() else { bail!("no connection") };
+        let Some(c) = conn.as_mut() else {
+            bail!("no connection")
+        };
         let start = c.client.report().await?;
         let mut engine = Engine::new(&config, &episode.setup);
         let mut motion = engine.start((start.left, start.right));
@@ -277,7 +324,10 @@ async fn drive(args: &Args, spec: &RobotSpec, exp: &Experiment, seed: u64, st: &
                 save_link(st, c);
                 bail!("the device's watchdog tripped: lad was too slow to keep it fed (raise --watchdog-ms)");
             }
-            let step = engine.on_motion_done((report.left, report.right), report.state == MotionState::Stalled);
+            let step = engine.on_motion_done(
+                (report.left, report.right),
+                report.state == MotionState::Stalled,
+            );
             let line = Line {
                 record: &step.record,
                 device_time_us: report.time_us,
@@ -288,12 +338,17 @@ async fn drive(args: &Args, spec: &RobotSpec, exp: &Experiment, seed: u64, st: &
             text.push('\n');
             // One write per line, straight to the file: after a crash the log is valid up to
             // the last completed step.
-            st.log.write_all(text.as_bytes()).context("writing trajectory.jsonl")?;
+            st.log
+                .write_all(text.as_bytes())
+                .context("writing trajectory.jsonl")?;
             st.records.push(step.record);
             st.latencies.push(latency.as_secs_f64() * 1e6);
             if tty && last_progress.elapsed() > Duration::from_millis(250) {
                 last_progress = Instant::now();
-                eprint!("\r\x1b[Kepisode {index}: step {} distance {:.1} cm", step.record.step, step.record.distance);
+                eprint!(
+                    "\r\x1b[Kepisode {index}: step {} distance {:.1} cm",
+                    step.record.step, step.record.distance
+                );
             }
             match step.next {
                 Next::Move(m) => motion = m,
@@ -372,11 +427,17 @@ fn save_link(st: &mut State, c: &Connection) {
 
 /// Move the emulator's truth log for this episode into `truth.jsonl`, tagging each line.
 fn collect_truth(st: &mut State, tmp: &Path, episode: u32) -> anyhow::Result<()> {
-    let Some(out) = st.truth_log.as_mut() else { return Ok(()) };
-    let Ok(text) = std::fs::read_to_string(tmp) else { return Ok(()) };
+    let Some(out) = st.truth_log.as_mut() else {
+        return Ok(());
+    };
+    let Ok(text) = std::fs::read_to_string(tmp) else {
+        return Ok(());
+    };
     st.truth.clear();
     for line in text.lines() {
-        let Ok(mut v) = serde_json::from_str::<serde_json::Value>(line) else { continue };
+        let Ok(mut v) = serde_json::from_str::<serde_json::Value>(line) else {
+            continue;
+        };
         if let (Some(x), Some(y)) = (v["x"].as_f64(), v["y"].as_f64()) {
             st.truth.push([x, y]);
         }
@@ -387,13 +448,24 @@ fn collect_truth(st: &mut State, tmp: &Path, episode: u32) -> anyhow::Result<()>
     Ok(())
 }
 
-fn finish(args: &Args, exp: &Experiment, seed: u64, st: &State, interrupted: bool, is_sim: bool) -> anyhow::Result<()> {
+fn finish(
+    args: &Args,
+    exp: &Experiment,
+    seed: u64,
+    st: &State,
+    interrupted: bool,
+    is_sim: bool,
+) -> anyhow::Result<()> {
     let dir = &args.out;
     let _ = std::fs::remove_file(dir.join(".world.toml"));
     let steps: u32 = st.episodes.iter().map(|e| e.steps).sum();
     let wall = st.started.elapsed().as_secs_f64();
     let mut link = st.link;
-    link.bytes_per_step = if steps > 0 { (link.bytes_sent + link.bytes_received) as f64 / f64::from(steps) } else { 0.0 };
+    link.bytes_per_step = if steps > 0 {
+        (link.bytes_sent + link.bytes_received) as f64 / f64::from(steps)
+    } else {
+        0.0
+    };
     let summary = Summary {
         lad_version: env!("CARGO_PKG_VERSION"),
         robot: &args.robot,
@@ -407,7 +479,11 @@ fn finish(args: &Args, exp: &Experiment, seed: u64, st: &State, interrupted: boo
         final_distance: st.episodes.last().map_or(f64::NAN, |e| e.final_distance),
         episodes: st.episodes.clone(),
         wall_time_s: wall,
-        steps_per_second: if wall > 0.0 { f64::from(steps) / wall } else { 0.0 },
+        steps_per_second: if wall > 0.0 {
+            f64::from(steps) / wall
+        } else {
+            0.0
+        },
         step_latency_us: Stats::of(st.latencies.iter().copied()),
         link,
         peak_rss_kb: lad::resources::peak_rss_kb(),
@@ -417,7 +493,12 @@ fn finish(args: &Args, exp: &Experiment, seed: u64, st: &State, interrupted: boo
     // Pictures of the last episode, paper style.
     if let Some(ep) = &st.last_episode {
         let path: Vec<[f64; 2]> = st.records.iter().map(|r| [r.pose.x, r.pose.y]).collect();
-        let title = format!("experiment {} (seed {seed}, episode {}): {} steps", exp.name, ep.setup.episode, st.records.len());
+        let title = format!(
+            "experiment {} (seed {seed}, episode {}): {} steps",
+            exp.name,
+            ep.setup.episode,
+            st.records.len()
+        );
         let truth = (!st.truth.is_empty()).then_some(st.truth.as_slice());
         let svg = plot::trajectory_svg(&plot::Trajectory {
             title: &title,
@@ -431,7 +512,11 @@ fn finish(args: &Args, exp: &Experiment, seed: u64, st: &State, interrupted: boo
         });
         write(dir, "trajectory.svg", svg)?;
         let probs: Vec<_> = st.records.iter().map(|r| r.probabilities).collect();
-        write(dir, "probabilities.svg", plot::probabilities_svg(&title, &probs))?;
+        write(
+            dir,
+            "probabilities.svg",
+            plot::probabilities_svg(&title, &probs),
+        )?;
     }
     Ok(())
 }
