@@ -1,0 +1,127 @@
+//! The LEGO NXT path end to end with no brick: `sim-device --personality nxt` (an emulated brick
+//! answering LCP on a pty with the Bluetooth length prefix) driven by the nxt-bridge, either as
+//! its own binary serving a pty (a) or in-process inside `lad run --robot nxt:PTY` (b).
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+use lad_tests::*;
+use serde_json::Value;
+
+/// A device binary (`nxt-bridge`) announcing `pty: PATH` on its first line; killed when dropped.
+struct Device {
+    child: Child,
+    pty: PathBuf,
+}
+
+impl Device {
+    fn spawn(name: &str, args: &[&str]) -> Device {
+        let mut child = Command::new(bin(name))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("{name} starts: {e}"));
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().expect("stdout")).read_line(&mut line).expect("first line");
+        let pty = line.strip_prefix("pty: ").unwrap_or_else(|| panic!("{name}: first line was {line:?}")).trim_end().into();
+        Device { child, pty }
+    }
+}
+
+impl Drop for Device {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+#[test]
+fn conformance_passes_through_the_bridge_binary() {
+    // Real time: the suite checks the device clock and the watchdog.
+    let brick = SimDevice::spawn(&["--personality", "nxt"]);
+    let bridge = Device::spawn("nxt-bridge", &["--nxt", brick.pty.to_str().expect("utf-8 path")]);
+    let out = Command::new(bin("lad"))
+        .args(["conformance", "--robot"])
+        .arg(format!("serial:{}", bridge.pty.display()))
+        .output()
+        .expect("lad conformance runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "conformance failed:\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("device: Nxt 'NXT' firmware 1.29"), "{stdout}");
+    assert!(stdout.contains(" 0 failed"), "{stdout}");
+}
+
+#[test]
+fn conformance_passes_with_the_bridge_in_process() {
+    let brick = SimDevice::spawn(&["--personality", "nxt"]);
+    let out = Command::new(bin("lad"))
+        .args(["conformance", "--robot"])
+        .arg(format!("nxt:{}", brick.pty.display()))
+        .output()
+        .expect("lad conformance runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "conformance failed:\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains(" 0 failed"), "{stdout}");
+}
+
+fn summary(dir: &Path) -> Value {
+    let p = dir.join("summary.json");
+    serde_json::from_str(&std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).expect("summary is JSON")
+}
+
+#[test]
+fn lad_run_reaches_the_goal_on_the_emulated_brick() {
+    // Deterministic fast mode on both sides: the brick finishes a move when it is read, and the
+    // bridge reads at once instead of waiting for the move's predicted end.
+    let brick = SimDevice::spawn(&["--personality", "nxt", "--time-scale", "0"]);
+    let out = temp_dir("nxt-run");
+    let run = Command::new(bin("lad"))
+        .args(["run", "--robot"])
+        .arg(format!("nxt:{}?fast=true", brick.pty.display()))
+        .args(["--experiment", "1", "--quiet", "--out"])
+        .arg(&out)
+        .output()
+        .expect("lad run runs");
+    assert!(run.status.success(), "lad run failed: {}", String::from_utf8_lossy(&run.stderr));
+    let s = summary(&out);
+    let episodes = s["episodes"].as_array().expect("episodes");
+    assert_eq!(episodes.len(), 1);
+    assert_eq!(episodes[0]["reached"], Value::Bool(true), "{s}");
+    assert!(out.join("trajectory.jsonl").is_file());
+}
+
+#[test]
+fn a_missing_brick_is_one_clear_line() {
+    let out = Command::new(bin("nxt-bridge")).args(["--nxt", "/dev/does-not-exist-nxt"]).output().expect("runs");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.starts_with("nxt-bridge: error: /dev/does-not-exist-nxt does not exist"), "{err}");
+    assert!(err.contains("rfcomm bind"), "{err}");
+
+    let dir = temp_dir("nxt-missing");
+    let out = Command::new(bin("lad"))
+        .args(["run", "--robot", "nxt:/dev/does-not-exist-nxt", "--experiment", "1", "--quiet", "--out"])
+        .arg(&dir)
+        .output()
+        .expect("runs");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("/dev/does-not-exist-nxt does not exist"), "{err}");
+}
+
+#[test]
+fn something_that_is_not_a_brick_is_named() {
+    // The lad-protocol emulator answers LCP telegrams with nothing an NXT would say.
+    let robot = SimDevice::spawn(&[]);
+    let out = Command::new(bin("nxt-bridge"))
+        .args(["--nxt", robot.pty.to_str().expect("utf-8 path"), "--config", "timeout_ms=200"])
+        .output()
+        .expect("runs");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("did not answer GETDEVICEINFO within 200 ms"), "{err}");
+}
