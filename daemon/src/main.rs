@@ -24,6 +24,8 @@ enum Command {
     Batch(cmd::batch::Args),
     /// Run all five experiments and write the paper comparison with pictures.
     Paper(cmd::paper::Args),
+    /// List serial ports, Bluetooth rfcomm devices and USB NXT bricks, marking likely NXTs.
+    Ports(cmd::ports::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -34,6 +36,7 @@ fn main() -> std::process::ExitCode {
         Command::Conformance(args) => cmd::conformance::run(args),
         Command::Batch(args) => cmd::batch::run(args),
         Command::Paper(args) => cmd::paper::run(args),
+        Command::Ports(args) => cmd::ports::run(args),
     };
     match result {
         Ok(code) => code,

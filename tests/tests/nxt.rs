@@ -24,8 +24,14 @@ impl Device {
             .spawn()
             .unwrap_or_else(|e| panic!("{name} starts: {e}"));
         let mut line = String::new();
-        BufReader::new(child.stdout.take().expect("stdout")).read_line(&mut line).expect("first line");
-        let pty = line.strip_prefix("pty: ").unwrap_or_else(|| panic!("{name}: first line was {line:?}")).trim_end().into();
+        BufReader::new(child.stdout.take().expect("stdout"))
+            .read_line(&mut line)
+            .expect("first line");
+        let pty = line
+            .strip_prefix("pty: ")
+            .unwrap_or_else(|| panic!("{name}: first line was {line:?}"))
+            .trim_end()
+            .into();
         Device { child, pty }
     }
 }
@@ -41,15 +47,25 @@ impl Drop for Device {
 fn conformance_passes_through_the_bridge_binary() {
     // Real time: the suite checks the device clock and the watchdog.
     let brick = SimDevice::spawn(&["--personality", "nxt"]);
-    let bridge = Device::spawn("nxt-bridge", &["--nxt", brick.pty.to_str().expect("utf-8 path")]);
+    let bridge = Device::spawn(
+        "nxt-bridge",
+        &["--nxt", brick.pty.to_str().expect("utf-8 path")],
+    );
     let out = Command::new(bin("lad"))
         .args(["conformance", "--robot"])
         .arg(format!("serial:{}", bridge.pty.display()))
         .output()
         .expect("lad conformance runs");
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "conformance failed:\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    assert!(stdout.contains("device: Nxt 'NXT' firmware 1.29"), "{stdout}");
+    assert!(
+        out.status.success(),
+        "conformance failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("device: Nxt 'NXT' firmware 1.29"),
+        "{stdout}"
+    );
     assert!(stdout.contains(" 0 failed"), "{stdout}");
 }
 
@@ -62,13 +78,20 @@ fn conformance_passes_with_the_bridge_in_process() {
         .output()
         .expect("lad conformance runs");
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "conformance failed:\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "conformance failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(stdout.contains(" 0 failed"), "{stdout}");
 }
 
 fn summary(dir: &Path) -> Value {
     let p = dir.join("summary.json");
-    serde_json::from_str(&std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).expect("summary is JSON")
+    serde_json::from_str(
+        &std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display())),
+    )
+    .expect("summary is JSON")
 }
 
 #[test]
@@ -84,7 +107,11 @@ fn lad_run_reaches_the_goal_on_the_emulated_brick() {
         .arg(&out)
         .output()
         .expect("lad run runs");
-    assert!(run.status.success(), "lad run failed: {}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "lad run failed: {}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     let s = summary(&out);
     let episodes = s["episodes"].as_array().expect("episodes");
     assert_eq!(episodes.len(), 1);
@@ -94,22 +121,39 @@ fn lad_run_reaches_the_goal_on_the_emulated_brick() {
 
 #[test]
 fn a_missing_brick_is_one_clear_line() {
-    let out = Command::new(bin("nxt-bridge")).args(["--nxt", "/dev/does-not-exist-nxt"]).output().expect("runs");
+    let out = Command::new(bin("nxt-bridge"))
+        .args(["--nxt", "/dev/does-not-exist-nxt"])
+        .output()
+        .expect("runs");
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(err.lines().count(), 1, "{err}");
-    assert!(err.starts_with("nxt-bridge: error: /dev/does-not-exist-nxt does not exist"), "{err}");
+    assert!(
+        err.starts_with("nxt-bridge: error: /dev/does-not-exist-nxt does not exist"),
+        "{err}"
+    );
     assert!(err.contains("rfcomm bind"), "{err}");
 
     let dir = temp_dir("nxt-missing");
     let out = Command::new(bin("lad"))
-        .args(["run", "--robot", "nxt:/dev/does-not-exist-nxt", "--experiment", "1", "--quiet", "--out"])
+        .args([
+            "run",
+            "--robot",
+            "nxt:/dev/does-not-exist-nxt",
+            "--experiment",
+            "1",
+            "--quiet",
+            "--out",
+        ])
         .arg(&dir)
         .output()
         .expect("runs");
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("/dev/does-not-exist-nxt does not exist"), "{err}");
+    assert!(
+        err.contains("/dev/does-not-exist-nxt does not exist"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -117,11 +161,19 @@ fn something_that_is_not_a_brick_is_named() {
     // The lad-protocol emulator answers LCP telegrams with nothing an NXT would say.
     let robot = SimDevice::spawn(&[]);
     let out = Command::new(bin("nxt-bridge"))
-        .args(["--nxt", robot.pty.to_str().expect("utf-8 path"), "--config", "timeout_ms=200"])
+        .args([
+            "--nxt",
+            robot.pty.to_str().expect("utf-8 path"),
+            "--config",
+            "timeout_ms=200",
+        ])
         .output()
         .expect("runs");
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(err.lines().count(), 1, "{err}");
-    assert!(err.contains("did not answer GETDEVICEINFO within 200 ms"), "{err}");
+    assert!(
+        err.contains("did not answer GETDEVICEINFO within 200 ms"),
+        "{err}"
+    );
 }

@@ -4,4 +4,5 @@ pub mod batch;
 pub mod bench;
 pub mod conformance;
 pub mod paper;
+pub mod ports;
 pub mod run;
