@@ -33,7 +33,11 @@
 //!      asks for the state sees them finished, with the final counts;
 //!   2. while some motor turns with no tacho limit (run forever), simulated time runs at wall
 //!      rate, so a client that starts a motor and polls until the count passes a mark (as the
-//!      Python library's `turn` does) still gets there.
+//!      Python library's `turn` does) still gets there. It moves in steps of at least
+//!      [`FAST_GRACE_US`] of wall time: a shorter gap since the clock last moved does not count,
+//!      so telegrams a host sends back to back (nxt-bridge re-anchors the firmware's target with
+//!      a run-forever SETOUTPUTSTATE immediately followed by the tacho-limited one) take effect
+//!      at one simulated instant however the host's writes are scheduled.
 //!
 //!   Every other telegram is handled at the current simulated time; in particular several
 //!   SETOUTPUTSTATE telegrams in a row (with or without reply) start their moves at the same
@@ -75,6 +79,10 @@ pub const BLUETOOTH_DELAY_US: (u64, u64) = (30_000, 60_000);
 /// never pauses inside a telegram, so the rest is not coming (a client died mid-write) and the
 /// next client's telegram must not be glued onto it.
 pub const PARTIAL_TIMEOUT_US: u64 = 100_000;
+
+/// Fast mode: wall time shorter than this since the clock last moved does not move it
+/// (rule 2 of the module docs), µs.
+pub const FAST_GRACE_US: u64 = 2_000;
 
 /// In real-time mode, while the drive motors turn, look for contact at least this often (wall
 /// µs), so that a stall shows in the truth log promptly even when the host is silent.
@@ -198,8 +206,10 @@ impl Clock {
             // `as` saturates: no overflow for any scale.
             Clock::Scaled(scale) => (wall_us as f64 * scale) as u64,
             Clock::Fast { base, anchor } => match anchor {
-                Some(a) => base.saturating_add(wall_us.saturating_sub(a)),
-                None => base,
+                Some(a) if wall_us.saturating_sub(a) >= FAST_GRACE_US => {
+                    base.saturating_add(wall_us.saturating_sub(a))
+                }
+                _ => base,
             },
         }
     }
@@ -209,9 +219,10 @@ impl Clock {
         match *self {
             // One µs of slack absorbs float rounding, so the loop never wakes a hair early.
             Clock::Scaled(scale) => Some(((sim_us as f64 / scale).ceil() as u64).saturating_add(1)),
-            Clock::Fast { anchor, .. } => {
-                anchor.map(|a| a.saturating_add(sim_us.saturating_sub(now_sim)).max(a))
-            }
+            Clock::Fast { anchor, .. } => anchor.map(|a| {
+                let ahead = sim_us.saturating_sub(now_sim).max(FAST_GRACE_US);
+                a.saturating_add(ahead)
+            }),
         }
     }
 }
@@ -477,14 +488,18 @@ impl NxtDevice {
     /// Fast mode: restart the clock's wall anchor at `wall_us` from the brick's time, running at
     /// wall rate only while a motor turns with no end (rule 2 of the module docs).
     fn rebase(&mut self, wall_us: u64) {
-        if let Clock::Fast { .. } = self.clock {
+        if let Clock::Fast { base, anchor } = self.clock {
             let free_running = MotorPort::ALL
                 .into_iter()
                 .any(|p| self.brick.speed_deg_per_s(p) != 0 && !self.limited_move_pending(p));
-            self.clock = Clock::Fast {
-                base: self.brick.now_us(),
-                anchor: free_running.then_some(wall_us),
+            let now = self.brick.now_us();
+            // The anchor stays where it was while the clock has not moved since, so that gaps
+            // under the grace add up instead of being forgotten telegram by telegram.
+            let anchor = match anchor {
+                Some(a) if free_running && now == base => Some(a),
+                _ => free_running.then_some(wall_us),
             };
+            self.clock = Clock::Fast { base: now, anchor };
         }
     }
 

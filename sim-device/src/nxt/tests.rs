@@ -168,6 +168,51 @@ fn bluetooth_latency_delays_replies_in_order() {
 }
 
 #[test]
+fn fast_mode_back_to_back_telegrams_share_one_instant() {
+    // nxt-bridge's step: run forever (re-anchor), then the limited move, in separate writes.
+    let mut dev = device(World::default(), 0.0, Latency::None);
+    let mut wall = 0;
+    for port in [OutputPort::B, OutputPort::C] {
+        for limit in [0, 45] {
+            let go = framed(&SetOutputState::regulated(port, 50, limit), ReplyMode::None);
+            dev.handle_input(&go, wall);
+            wall += FAST_GRACE_US / 4;
+        }
+    }
+    assert_eq!(dev.brick().now_us(), 0);
+    assert_eq!(state(&mut dev, OutputPort::B, wall).rotation_count, 47);
+    assert_eq!(dev.brick().now_us(), 105_000);
+}
+
+#[test]
+fn fast_mode_runs_forever_motors_at_wall_rate() {
+    let mut dev = device(World::default(), 0.0, Latency::None);
+    let go = framed(
+        &SetOutputState::regulated(OutputPort::A, 50, 0),
+        ReplyMode::None,
+    );
+    dev.handle_input(&go, 1_000_000);
+    // Polled faster than the grace: the gaps add up.
+    for i in 1..=4 {
+        let _ = state(
+            &mut dev,
+            OutputPort::A,
+            1_000_000 + i * FAST_GRACE_US / 4 - 1,
+        );
+    }
+    assert_eq!(dev.brick().now_us(), 0);
+    // The next thing that happens by itself is the sleep timer, 10 minutes on.
+    assert_eq!(dev.next_deadline_us(), Some(1_000_000 + 600_000_000));
+    assert_eq!(state(&mut dev, OutputPort::A, 1_100_000).rotation_count, 45);
+    // Stopped: time stands still again.
+    let stop = framed(&SetOutputState::coast(OutputPort::A), ReplyMode::None);
+    dev.handle_input(&stop, 1_200_000);
+    let t = dev.brick().now_us();
+    let _ = state(&mut dev, OutputPort::A, 9_000_000);
+    assert_eq!(dev.brick().now_us(), t);
+}
+
+#[test]
 fn ports_parse() {
     assert_eq!(DrivePorts::parse("B,C").ok(), Some(DrivePorts::default()));
     let ac = DrivePorts::parse("a, c").expect("a, c");
