@@ -35,7 +35,8 @@ struct Args {
     #[arg(long, value_enum)]
     noise: Option<NoiseArg>,
     /// Simulated seconds per wall-clock second; 0 is the deterministic fast mode, in which a
-    /// motion completes (in simulated time) as soon as it is commanded.
+    /// motion completes (in simulated time) as soon as it is commanded (nxt: a tacho-limited move
+    /// completes by the host's next GETOUTPUTSTATE; see `sim_device::nxt`).
     #[arg(long, default_value_t = 1.0, value_name = "F", value_parser = parse_scale, allow_negative_numbers = true)]
     time_scale: f64,
     /// Append the true pose after every motion to FILE as JSON lines.

@@ -213,6 +213,26 @@ fn fast_mode_runs_forever_motors_at_wall_rate() {
 }
 
 #[test]
+fn reversed_motors_drive_backwards_at_positive_power() {
+    let config = NxtConfig {
+        time_scale: 0.0,
+        ports: DrivePorts {
+            reverse: true,
+            ..DrivePorts::default()
+        },
+        ..NxtConfig::default()
+    };
+    let mut dev = NxtDevice::new(World::default(), config).expect("device");
+    drive(&mut dev, 45, 0);
+    assert_eq!(state(&mut dev, OutputPort::B, 1).rotation_count, 47);
+    let pose = dev.sim().pose();
+    assert!(
+        (pose.y + 2.8 * 47.25_f64.to_radians()).abs() < 1e-9,
+        "{pose:?}"
+    );
+}
+
+#[test]
 fn ports_parse() {
     assert_eq!(DrivePorts::parse("B,C").ok(), Some(DrivePorts::default()));
     let ac = DrivePorts::parse("a, c").expect("a, c");
