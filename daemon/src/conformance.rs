@@ -5,6 +5,14 @@
 //! wire: a retransmission is the same frame written twice, a corrupt frame is a real frame with
 //! a flipped bit. Checks run in order and each leaves the device in a session with the watchdog
 //! armed, ready for the next.
+//!
+//! Through a link known to be faulty (`lad conformance --faults`), the probe is made to
+//! [retransmit](Probe::retransmitting): an unanswered request is resent, the very same frame
+//! with the same sequence number, which is exactly what a device must tolerate (PROTOCOL.md §5).
+//! Checks that listen for silence then only listen for the sequence number they test (a
+//! duplicated frame earns a second, identical answer), and [`run_all`] adds the
+//! fault-tolerance checks: commands through the bad link executed once each, deliberately
+//! duplicated frames executed once, corrupted frames never.
 
 use std::time::Duration;
 
@@ -21,6 +29,28 @@ const SILENCE: Duration = Duration::from_millis(300);
 /// Tolerance on tick counts (a real motor overshoots by a degree or two).
 pub const TICK_TOLERANCE: i32 = 3;
 
+/// How a probe resends unanswered requests through a faulty link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Retransmit {
+    /// Resends after the first attempt before giving up.
+    pub retries: u8,
+    /// How long to wait for each attempt's answer (a `Move` gets its duration on top). Keep it
+    /// well under the 200 ms watchdog the suite arms, so a lost frame cannot trip it.
+    pub timeout: Duration,
+}
+
+impl Retransmit {
+    /// For a link whose delays reach `max_delay` each way: a round trip's worth of delay on
+    /// top of 60 ms, and enough retries that even 15% lost round trips fail one request in
+    /// 10^9.
+    pub fn for_delay(max_delay: Duration) -> Retransmit {
+        Retransmit {
+            retries: 10,
+            timeout: Duration::from_millis(60) + 2 * max_delay,
+        }
+    }
+}
+
 /// Frame-level access to a device.
 pub struct Probe<T> {
     io: T,
@@ -30,6 +60,10 @@ pub struct Probe<T> {
     backlog: Vec<Reply>,
     /// Frames rejected by CRC or decoding on the way in.
     pub corrupt_in: u32,
+    /// `None`: every frame is sent once (the normal suite).
+    retransmit: Option<Retransmit>,
+    /// Frames resent because no answer came in time.
+    pub retransmissions: u32,
 }
 
 /// Why a probe operation failed.
@@ -55,7 +89,20 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Probe<T> {
             seq: 0,
             backlog: vec![],
             corrupt_in: 0,
+            retransmit: None,
+            retransmissions: 0,
         }
+    }
+
+    /// Resend unanswered requests (for a link known to be faulty); see the module docs.
+    pub fn retransmitting(mut self, retransmit: Retransmit) -> Self {
+        self.retransmit = Some(retransmit);
+        self
+    }
+
+    /// Whether the probe resends, i.e. runs over a faulty link.
+    pub fn retransmits(&self) -> bool {
+        self.retransmit.is_some()
     }
 
     /// The next sequence number to use.
@@ -135,9 +182,38 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Probe<T> {
     /// Send and wait for the answer.
     pub async fn call(&mut self, command: Command) -> Result<Response, ProbeError> {
         let seq = self.next_seq();
-        self.send(seq, command.clone()).await?;
-        self.recv(seq, ANSWER + Duration::from_micros(command.busy_us()))
-            .await
+        self.request(seq, command).await
+    }
+
+    /// Send request `seq` and wait for its answer (resending it if the probe retransmits).
+    pub async fn request(&mut self, seq: u8, command: Command) -> Result<Response, ProbeError> {
+        let busy = Duration::from_micros(command.busy_us());
+        let frame = self.send(seq, command).await?;
+        self.await_reply(seq, frame.as_bytes(), busy).await
+    }
+
+    /// Wait for the answer to `seq`, whose `frame` has been written already, allowing `busy`
+    /// for the device to act. Normally one wait of [`ANSWER`] + `busy`; when retransmitting,
+    /// each silent attempt ends by writing `frame` again.
+    pub async fn await_reply(
+        &mut self,
+        seq: u8,
+        frame: &[u8],
+        busy: Duration,
+    ) -> Result<Response, ProbeError> {
+        let Some(rt) = self.retransmit else {
+            return self.recv(seq, ANSWER + busy).await;
+        };
+        for _ in 0..rt.retries {
+            match self.recv(seq, rt.timeout + busy).await {
+                Err(ProbeError::Silent(_)) => {
+                    self.retransmissions += 1;
+                    self.write(frame).await?;
+                }
+                other => return other,
+            }
+        }
+        self.recv(seq, rt.timeout + busy).await
     }
 
     /// Expect nothing at all for `wait`.
@@ -146,6 +222,27 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Probe<T> {
             Err(ProbeError::Silent(_)) => Ok(()),
             Ok(r) => Err(format!("expected no reply, got {r:?}")),
             Err(e) => Err(e.to_string()),
+        }
+    }
+
+    /// Expect no answer to `seq` for `wait`. Normally nothing at all may arrive; through a
+    /// faulty link a duplicated frame can earn a late second answer to an earlier request,
+    /// which is kept for whoever waits for it.
+    pub async fn expect_no_reply(&mut self, seq: u8, wait: Duration) -> Result<(), String> {
+        if self.retransmit.is_none() {
+            return self.expect_silence(wait).await;
+        }
+        if let Some(r) = self.backlog.iter().find(|r| r.seq == seq) {
+            return Err(format!("expected no reply, got {r:?}"));
+        }
+        let deadline = Instant::now() + wait;
+        loop {
+            match self.recv_any(deadline).await {
+                Err(ProbeError::Silent(_)) => return Ok(()),
+                Ok(r) if r.seq == seq => return Err(format!("expected no reply, got {r:?}")),
+                Ok(r) => self.backlog.push(r),
+                Err(e) => return Err(e.to_string()),
+            }
         }
     }
 }
@@ -320,26 +417,13 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(
         let mut at = (0, 0);
         for (l, r) in [(45, 45), (45, 0), (0, -45), (-45, -45), (-45, 0), (0, 45)] {
             let seq = probe.next_seq();
-            let sent = probe
-                .send(
-                    seq,
-                    Command::Move {
-                        left: l,
-                        right: r,
-                        speed,
-                    },
-                )
-                .await;
-            let busy = Duration::from_micros(
-                Command::Move {
-                    left: l,
-                    right: r,
-                    speed,
-                }
-                .busy_us(),
-            );
-            match (sent, report(probe.recv(seq, ANSWER + busy).await)) {
-                (Ok(_), Ok(rep)) => {
+            let mv = Command::Move {
+                left: l,
+                right: r,
+                speed,
+            };
+            match report(probe.request(seq, mv).await) {
+                Ok(rep) => {
                     let want = (at.0 + l, at.1 + r);
                     if !near(rep.left, want.0)
                         || !near(rep.right, want.1)
@@ -352,11 +436,7 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(
                     at = (rep.left, rep.right);
                     detail.push(format!("({},{})", rep.left, rep.right));
                 }
-                (Err(e), _) => {
-                    err = Some(e.to_string());
-                    break;
-                }
-                (_, Err(e)) => {
+                Err(e) => {
                     err = Some(format!("Move({l},{r}): {e}"));
                     break;
                 }
@@ -365,6 +445,7 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(
         err.map_or_else(|| Ok(detail.join(" ")), Err)
     });
     check!("move takes its time on the device clock", "§4.1", {
+        let resent = probe.retransmissions;
         let a = report(probe.call(Command::GetReport).await);
         let b = report(
             probe
@@ -379,7 +460,13 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(
             (Ok(a), Ok(b)) => {
                 let dt = b.time_us.wrapping_sub(a.time_us) as f64;
                 let want = 90.0 / f64::from(speed) * 1e6;
-                if dt >= 0.8 * want && dt <= 3.0 * want + 200_000.0 {
+                // Through a faulty link every resend may have come before the Move started
+                // (the first copy lost), or after the report was taken (its answer lost).
+                let lost = probe.retransmit.map_or(0.0, |rt| {
+                    f64::from(probe.retransmissions - resent)
+                        * (rt.timeout.as_secs_f64() * 1e6 + want)
+                });
+                if dt >= 0.8 * want && dt <= 3.0 * want + 200_000.0 + lost {
                     Ok(format!(
                         "{:.0} ms for {:.0} ms of motion",
                         dt / 1000.0,
@@ -403,15 +490,17 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(
             speed,
         };
         let frame = probe.send(seq, cmd.clone()).await;
-        let first = probe
-            .recv(seq, ANSWER + Duration::from_micros(cmd.busy_us()))
-            .await;
+        let busy = Duration::from_micros(cmd.busy_us());
+        let first = match &frame {
+            Ok(f) => probe.await_reply(seq, f.as_bytes(), busy).await,
+            Err(_) => Err(ProbeError::Silent(Duration::ZERO)),
+        };
         // The host "lost" that reply and sends the very same frame again, twice.
         let mut again = Vec::new();
         if let Ok(f) = &frame {
             for _ in 0..2 {
                 let _ = probe.write(f.as_bytes()).await;
-                again.push(probe.recv(seq, ANSWER).await);
+                again.push(probe.await_reply(seq, f.as_bytes(), Duration::ZERO).await);
             }
         }
         let after = report(probe.call(Command::GetReport).await);
@@ -454,7 +543,7 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(
             bytes[3] ^= 0x04; // one bit error inside a tick count
         }
         let _ = probe.write(&bytes).await;
-        let silent = probe.expect_silence(SILENCE).await;
+        let silent = probe.expect_no_reply(seq, SILENCE).await;
         let after = report(probe.call(Command::GetReport).await);
         match (before, silent, after) {
             (Ok(b), Ok(()), Ok(a)) if a.left == b.left && a.right == b.right => {
@@ -480,7 +569,8 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(
         match encode_payload(&[seq, 0x63], &mut buf) {
             Ok(n) => {
                 let _ = probe.write(&buf[..n]).await;
-                expect_error(probe.recv(seq, ANSWER).await, ErrorCode::UnknownMessage)
+                let answer = probe.await_reply(seq, &buf[..n], Duration::ZERO).await;
+                expect_error(answer, ErrorCode::UnknownMessage)
             }
             Err(_) => Err("cannot build frame".into()),
         }
@@ -495,11 +585,19 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(
             right: 4 * i32::from(speed),
             speed,
         };
-        let _ = probe.send(seq, long.clone()).await;
+        let frame = probe.send(seq, long.clone()).await;
+        if let (true, Ok(f)) = (probe.retransmits(), &frame) {
+            // The Move may have been lost on the way: resend it until the wheels turn (a
+            // copy that arrives while it runs is ignored by the device, §5).
+            running(probe, f.as_bytes()).await;
+        }
         let stop = probe.call(Command::Stop).await;
-        let mv = probe
-            .recv(seq, ANSWER + Duration::from_micros(long.busy_us()))
-            .await;
+        let busy = Duration::from_micros(long.busy_us());
+        let mv = match &frame {
+            // Resent after the Stop, the Move earns its cached reply if the first was lost.
+            Ok(f) => probe.await_reply(seq, f.as_bytes(), busy).await,
+            Err(_) => Err(ProbeError::Silent(Duration::ZERO)),
+        };
         match (report(stop), report(mv)) {
             (Ok(s), Ok(m))
                 if s.state != MotionState::Moving
@@ -567,6 +665,9 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(
             other => Err(format!("{other:?}")),
         }
     });
+    if probe.retransmits() {
+        fault_checks(probe, speed, &mut results).await;
+    }
     check!("Hello resets the session", "§6", {
         let hello = probe
             .call(Command::Hello {
@@ -592,4 +693,189 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(
         }
     });
     (info, results)
+}
+
+/// Resend a `Move` frame until a report shows the wheels turning (at most the probe's retries).
+async fn running<T: AsyncRead + AsyncWrite + Unpin>(probe: &mut Probe<T>, frame: &[u8]) {
+    for _ in 0..probe.retransmit.map_or(0, |r| r.retries) {
+        if matches!(probe.call(Command::GetReport).await, Ok(Response::Report(r)) if r.state == MotionState::Moving)
+        {
+            return;
+        }
+        probe.retransmissions += 1;
+        let _ = probe.write(frame).await;
+    }
+}
+
+/// The checks only a faulty link can make: every command through it is executed exactly once,
+/// deliberate duplicates too, and damaged frames never. Moves of distinct sizes (a double
+/// execution shows as an extra 10–40 ticks, far beyond [`TICK_TOLERANCE`]); every reply's
+/// cumulative counts are checked, not just the sum.
+async fn fault_checks<T: AsyncRead + AsyncWrite + Unpin>(
+    probe: &mut Probe<T>,
+    speed: u16,
+    results: &mut Vec<CheckResult>,
+) {
+    const MOVES: i32 = 24;
+    let start = report(probe.call(Command::GetReport).await);
+    let (rt0, corrupt0) = (probe.retransmissions, probe.corrupt_in);
+    let outcome = match start {
+        Err(e) => Err(e),
+        Ok(s) => {
+            let mut at = (s.left, s.right);
+            let mut err = None;
+            for i in 0..MOVES {
+                let (l, r) = (10 + i, if i % 2 == 0 { -(40 - i) } else { 40 - i });
+                let seq = probe.next_seq();
+                match report(
+                    probe
+                        .request(
+                            seq,
+                            Command::Move {
+                                left: l,
+                                right: r,
+                                speed,
+                            },
+                        )
+                        .await,
+                ) {
+                    Ok(rep)
+                        if near(rep.left, at.0 + l)
+                            && near(rep.right, at.1 + r)
+                            && rep.done_seq == seq =>
+                    {
+                        at = (rep.left, rep.right)
+                    }
+                    Ok(rep) => {
+                        err = Some(format!("Move #{i} ({l},{r}) from {at:?}: {rep:?}"));
+                        break;
+                    }
+                    Err(e) => {
+                        err = Some(format!("Move #{i} ({l},{r}): {e}"));
+                        break;
+                    }
+                }
+            }
+            err.map_or_else(
+                || {
+                    Ok(format!(
+                        "{MOVES} moves, each once: {} resent, {} corrupt replies skipped",
+                        probe.retransmissions - rt0,
+                        probe.corrupt_in - corrupt0
+                    ))
+                },
+                Err,
+            )
+        }
+    };
+    results.push(CheckResult {
+        name: "faulty link: every command executed once",
+        section: "§5",
+        outcome,
+    });
+
+    let start = report(probe.call(Command::GetReport).await);
+    let outcome = match start {
+        Err(e) => Err(e),
+        Ok(s) => {
+            let mut at = (s.left, s.right);
+            let mut err = None;
+            for i in 0..MOVES / 2 {
+                let (l, r) = (15 + i, 30 - i);
+                let seq = probe.next_seq();
+                let Ok(frame) = FrameBuf::new(&Request {
+                    seq,
+                    command: Command::Move {
+                        left: l,
+                        right: r,
+                        speed,
+                    },
+                }) else {
+                    err = Some("cannot build a frame".to_string());
+                    break;
+                };
+                // Each frame twice in one write, as a duplicating link delivers it.
+                let twice = [frame.as_bytes(), frame.as_bytes()].concat();
+                let busy = Duration::from_micros(
+                    Command::Move {
+                        left: l,
+                        right: r,
+                        speed,
+                    }
+                    .busy_us(),
+                );
+                let answer = match probe.write(&twice).await {
+                    Ok(()) => probe.await_reply(seq, frame.as_bytes(), busy).await,
+                    Err(e) => Err(e),
+                };
+                match report(answer) {
+                    Ok(rep) if near(rep.left, at.0 + l) && near(rep.right, at.1 + r) => {
+                        at = (rep.left, rep.right)
+                    }
+                    Ok(rep) => {
+                        err = Some(format!("doubled Move #{i} ({l},{r}) from {at:?}: {rep:?}"));
+                        break;
+                    }
+                    Err(e) => {
+                        err = Some(format!("doubled Move #{i} ({l},{r}): {e}"));
+                        break;
+                    }
+                }
+            }
+            // The second copies were answered from the cache or ignored: the counts stand.
+            match (err, report(probe.call(Command::GetReport).await)) {
+                (Some(e), _) => Err(e),
+                (None, Ok(a)) if near(a.left, at.0) && near(a.right, at.1) => Ok(format!(
+                    "{} moves sent twice, each executed once",
+                    MOVES / 2
+                )),
+                (None, other) => Err(format!(
+                    "counts moved after the last reply: {other:?} vs {at:?}"
+                )),
+            }
+        }
+    };
+    results.push(CheckResult {
+        name: "faulty link: duplicated frames executed once",
+        section: "§5",
+        outcome,
+    });
+
+    let before = report(probe.call(Command::GetReport).await);
+    let mut silent = Ok(());
+    for i in 0..MOVES / 2 {
+        let seq = probe.next_seq();
+        let mut bytes = FrameBuf::new(&Request {
+            seq,
+            command: Command::Move {
+                left: 100 + i,
+                right: 100 + i,
+                speed,
+            },
+        })
+        .map(|f| f.as_bytes().to_vec())
+        .unwrap_or_default();
+        // One bit, somewhere between the COBS code byte and the delimiter.
+        let at = 1 + (i as usize * 5) % bytes.len().saturating_sub(2).max(1);
+        if let Some(b) = bytes.get_mut(at) {
+            *b ^= 1 << (i % 8);
+        }
+        let _ = probe.write(&bytes).await;
+        if let Err(e) = probe.expect_no_reply(seq, Duration::from_millis(50)).await {
+            silent = Err(e);
+            break;
+        }
+    }
+    let after = report(probe.call(Command::GetReport).await);
+    let outcome = match (before, silent, after) {
+        (Ok(b), Ok(()), Ok(a)) if a.left == b.left && a.right == b.right => {
+            Ok(format!("{} damaged Moves: no reply, no motion", MOVES / 2))
+        }
+        (b, s, a) => Err(format!("before {b:?}, silence {s:?}, after {a:?}")),
+    };
+    results.push(CheckResult {
+        name: "faulty link: corrupted frames never executed",
+        section: "§2",
+        outcome,
+    });
 }

@@ -2,9 +2,12 @@
 
 use std::process::ExitCode;
 
-use anyhow::Context;
-use lad::conformance::{run_all, Probe};
+use std::time::Duration;
+
+use anyhow::{bail, Context};
+use lad::conformance::{run_all, Probe, Retransmit};
 use lad::robot_spec::{open_serial, RobotSpec, SimOptions};
+use lad_protocol::faults::FaultConfig;
 
 /// Arguments of `lad conformance`.
 #[derive(clap::Args)]
@@ -13,20 +16,36 @@ pub struct Args {
     /// or a LEGO NXT through the bridge: `nxt:PATH[?OPTIONS]`, `nxt-usb[?OPTIONS]`.
     #[arg(long)]
     pub robot: String,
+    /// Emulator only: run the whole suite through a fault-injecting link,
+    /// `drop=P,corrupt=P,duplicate=P,delay=MIN-MAXms,seed=N` (probabilities per frame, both
+    /// directions). The probe then retransmits, and fault-tolerance checks are added.
+    #[arg(long, value_name = "SPEC")]
+    pub faults: Option<FaultConfig>,
 }
 
 /// Run the suite, print the table, fail if any check fails.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let spec: RobotSpec = args.robot.parse()?;
+    if args.faults.is_some() && !matches!(spec, RobotSpec::Sim { .. }) {
+        bail!("--faults needs --robot sim: the emulator injects the faults on its own link (a real device is tested on the link it has)");
+    }
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .context("starting the async runtime")?;
     rt.block_on(async move {
         // Real time for the emulator: the suite checks the device clock and the watchdog.
-        let (path, baud, _emulator) = spec.start_device(&SimOptions::default())?;
+        let sim = SimOptions {
+            faults: args.faults,
+            ..SimOptions::default()
+        };
+        let (path, baud, emulator) = spec.start_device(&sim)?;
         let port = open_serial(&path, baud)?;
         let mut probe = Probe::new(port);
+        if let Some(f) = &args.faults {
+            probe =
+                probe.retransmitting(Retransmit::for_delay(Duration::from_millis(f.delay_max_ms)));
+        }
         let (info, results) = run_all(&mut probe).await;
         println!(
             "lad conformance: protocol v{} against {} ({})",
@@ -51,6 +70,25 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             println!("{mark:<4} {:<44} {:<6} {detail}", r.name, r.section);
         }
         println!();
+        if let Some(f) = &args.faults {
+            // What the link did, so a pass means something: the faults really happened.
+            let injected = emulator.and_then(|e| e.stop()).unwrap_or_default();
+            let (d, h) = (injected.to_device, injected.to_host);
+            println!("faults: {f}");
+            println!(
+                "  to device: {} frames, {} dropped, {} corrupted, {} duplicated, {} delayed",
+                d.segments, d.dropped, d.corrupted, d.duplicated, d.delayed
+            );
+            println!(
+                "  to host:   {} frames, {} dropped, {} corrupted, {} duplicated, {} delayed",
+                h.segments, h.dropped, h.corrupted, h.duplicated, h.delayed
+            );
+            println!(
+                "  probe: {} retransmissions, {} corrupt replies skipped",
+                probe.retransmissions, probe.corrupt_in
+            );
+            println!();
+        }
         println!("{} passed, {} failed", results.len() - failed, failed);
         Ok(if failed == 0 && info.is_some() {
             ExitCode::SUCCESS
