@@ -19,6 +19,7 @@ use lad::experiment::{Episode, Experiment};
 use lad::plot;
 use lad::robot_spec::{Connection, RobotSpec, SimOptions};
 use lad_protocol::client::ClientError;
+use lad_protocol::faults::{FaultConfig, FaultStats};
 use lad_protocol::host::LinkConfig;
 use lad_protocol::{DeviceInfo, MotionState};
 use serde::Serialize;
@@ -53,6 +54,11 @@ pub struct Args {
     /// Do not print progress.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Emulator only: perturb the link, `drop=P,corrupt=P,duplicate=P,delay=MIN-MAXms,seed=N`
+    /// (probabilities per frame, both directions; episode i uses seed N+i). The trajectory must
+    /// not change; `summary.json`'s `link` block shows what was injected and survived.
+    #[arg(long, value_name = "SPEC")]
+    pub faults: Option<FaultConfig>,
 }
 
 /// One line of `trajectory.jsonl`.
@@ -78,6 +84,9 @@ struct LinkCounters {
     bytes_sent: u64,
     bytes_received: u64,
     bytes_per_step: f64,
+    /// What the emulator's fault injector did (`--faults`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    injected: Option<FaultStats>,
 }
 
 #[derive(Serialize, Clone, Copy)]
@@ -140,6 +149,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let seed = args.seed.or(exp.seed).unwrap_or(DEFAULT_SEED);
     if args.episodes == 0 {
         bail!("--episodes 0: use at least 1 episode");
+    }
+    if args.faults.is_some() && !matches!(spec, RobotSpec::Sim { .. }) {
+        bail!("--faults needs --robot sim: the emulator injects the faults on its own link (a real robot runs on the link it has)");
     }
     if !(args.time_scale >= 0.0 && args.time_scale.is_finite()) {
         bail!(
@@ -253,13 +265,17 @@ async fn drive(
         // The emulator is started afresh for each episode with that episode's world (its
         // obstacles depend on the goal); a real robot keeps its link and starts where it stands.
         if matches!(spec, RobotSpec::Sim { .. }) || conn.is_none() {
-            if let Some(old) = conn.take() {
-                save_link(st, &old);
+            if let Some(mut old) = conn.take() {
+                save_link(st, &mut old);
             }
             let sim = SimOptions {
                 time_scale: args.time_scale,
                 seed: episode.sim_seed,
                 truth_log: Some(truth_tmp.clone()),
+                faults: args.faults.map(|f| FaultConfig {
+                    seed: f.seed.wrapping_add(u64::from(index)),
+                    ..f
+                }),
                 ..SimOptions::default()
             };
             let spec = match spec {
@@ -413,8 +429,12 @@ fn record_episode(st: &mut State, engine: &Engine, episode: &Episode) {
     });
 }
 
-/// Add a connection's counters to the run's; call once per connection, as it is retired.
-fn save_link(st: &mut State, c: &Connection) {
+/// Add a connection's counters to the run's; call once per connection, as it is retired (it
+/// stops the emulator, to collect what its fault injector did).
+fn save_link(st: &mut State, c: &mut Connection) {
+    if let Some(f) = c.emulator.take().and_then(|e| e.stop()) {
+        st.link.injected.get_or_insert_default().add(&f);
+    }
     let s = c.client.stats();
     st.link.requests += s.requests;
     st.link.retransmitted += s.retransmitted;
