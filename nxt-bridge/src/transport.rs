@@ -535,6 +535,8 @@ pub struct EmulatedTransport {
     clock: Box<dyn FnMut() -> u64 + Send>,
     replies: VecDeque<Vec<u8>>,
     silent: bool,
+    /// Bytes each way as they would cross Bluetooth (telegram plus 2-byte prefix).
+    wire: (u64, u64),
 }
 
 impl std::fmt::Debug for EmulatedTransport {
@@ -554,7 +556,14 @@ impl EmulatedTransport {
             clock: Box::new(clock),
             replies: VecDeque::new(),
             silent: false,
+            wire: (0, 0),
         }
+    }
+
+    /// Bytes sent to and received from the brick so far, counted as on the Bluetooth wire
+    /// (each telegram plus its 2-byte length prefix).
+    pub fn wire_bytes(&self) -> (u64, u64) {
+        self.wire
     }
 
     /// The brick.
@@ -587,8 +596,11 @@ impl Transport for EmulatedTransport {
         if self.silent {
             return Ok(());
         }
+        let framed = |t: &[u8]| (t.len() + framing::PREFIX_LEN) as u64;
+        self.wire.0 += framed(telegram);
         let now = (self.clock)();
         if let Some(reply) = self.brick.handle(telegram, now) {
+            self.wire.1 += framed(&reply);
             self.replies.push_back(reply);
         }
         Ok(())
