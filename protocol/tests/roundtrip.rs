@@ -167,10 +167,8 @@ proptest! {
         let n = encode_frame(&req, &mut buf).unwrap();
         let i = pos.index(n - 1); // leave the delimiter alone
         buf[i] ^= 1 << bit;
-        for r in receive::<Request>(&buf[..n], n) {
-            if let Ok(got) = r {
-                prop_assert_eq!(got, req.clone());
-            }
+        for got in receive::<Request>(&buf[..n], n).into_iter().flatten() {
+            prop_assert_eq!(got, req.clone());
         }
     }
 
