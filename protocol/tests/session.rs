@@ -113,7 +113,7 @@ impl Bench {
         v
     }
 
-    fn to_device(&mut self, frame: &[u8]) {
+    fn deliver_to_device(&mut self, frame: &[u8]) {
         let out = &mut self.to_host;
         self.dev
             .handle_input(frame, self.now, &mut self.robot, &mut |f: &[u8]| {
@@ -141,7 +141,7 @@ impl Bench {
         let seq = self.host.send(cmd.clone()).unwrap();
         for _ in 0..1000 {
             for f in self.host_tx() {
-                self.to_device(&f);
+                self.deliver_to_device(&f);
             }
             self.deliver_to_host();
             while let Some(ev) = self.host.poll_event() {
@@ -265,7 +265,7 @@ fn move_reply_is_deferred_until_the_motion_ends() {
         })
         .unwrap();
     for f in b.host_tx() {
-        b.to_device(&f);
+        b.deliver_to_device(&f);
     }
     assert!(b.to_host.is_empty(), "no reply while moving");
     b.advance(100_000);
@@ -306,7 +306,7 @@ fn retransmitted_move_is_executed_once() {
         .unwrap();
     let frames = b.host_tx();
     for f in &frames {
-        b.to_device(f);
+        b.deliver_to_device(f);
     }
     b.advance(100_000); // motion ends; its reply is "lost":
     b.to_host.clear();
@@ -314,9 +314,9 @@ fn retransmitted_move_is_executed_once() {
     b.advance(200_000);
     let again = b.host_tx();
     assert_eq!(again, frames, "a retransmission is byte-identical");
-    b.to_device(&again[0]);
+    b.deliver_to_device(&again[0]);
     // And a duplicate of the duplicate, as a bad link might produce.
-    b.to_device(&again[0]);
+    b.deliver_to_device(&again[0]);
     assert_eq!(b.robot.moves_started, 1, "executed exactly once");
     assert_eq!(b.to_host.len(), 2, "each copy is answered from the cache");
     b.deliver_to_host();
@@ -344,9 +344,9 @@ fn duplicate_of_a_running_move_is_ignored_not_restarted() {
         })
         .unwrap();
     let f = b.host_tx();
-    b.to_device(&f[0]);
+    b.deliver_to_device(&f[0]);
     b.advance(500_000);
-    b.to_device(&f[0]);
+    b.deliver_to_device(&f[0]);
     assert_eq!(b.robot.moves_started, 1);
     assert!(b.to_host.is_empty());
 }
@@ -359,8 +359,8 @@ fn reordered_requests_within_the_window_are_both_executed() {
     let c = b.host.send(Command::GetReport).unwrap();
     let f = b.host_tx();
     // Deliver the second first (the first was damaged and is retransmitted later).
-    b.to_device(&f[1]);
-    b.to_device(&f[0]);
+    b.deliver_to_device(&f[1]);
+    b.deliver_to_device(&f[0]);
     b.deliver_to_host();
     let mut seqs = vec![];
     while let Some(LinkEvent::Reply { seq, .. }) = b.host.poll_event() {
@@ -385,7 +385,7 @@ fn stale_sequence_numbers_are_dropped() {
     .unwrap();
     // Move the window 100 ahead.
     for seq in 10..110u8 {
-        b.to_device(
+        b.deliver_to_device(
             FrameBuf::new(&Request {
                 seq,
                 command: Command::Ping,
@@ -395,7 +395,7 @@ fn stale_sequence_numbers_are_dropped() {
         );
     }
     b.to_host.clear();
-    b.to_device(old.as_bytes());
+    b.deliver_to_device(old.as_bytes());
     assert!(b.to_host.is_empty());
     assert_eq!(b.robot.moves_started, 0);
     assert_eq!(b.dev.stats().stale, 1);
@@ -414,7 +414,7 @@ fn corrupted_command_is_never_executed() {
         .unwrap();
     let mut f = b.host_tx().remove(0);
     f[4] ^= 0x10; // a bit error in a tick count
-    b.to_device(&f);
+    b.deliver_to_device(&f);
     assert_eq!(b.robot.moves_started, 0);
     assert_eq!(b.dev.stats().corrupt, 1);
     assert!(b.to_host.is_empty(), "a corrupt frame gets no reply");
@@ -426,7 +426,7 @@ fn unknown_message_gets_a_typed_error_echoing_seq() {
     b.open();
     let mut buf = [0u8; MAX_FRAME];
     let n = encode_payload(&[0x2A, 0x63], &mut buf).unwrap(); // seq 42, tag 99
-    b.to_device(&buf[..n]);
+    b.deliver_to_device(&buf[..n]);
     let f = b.to_host.pop().expect("a reply");
     let mut acc = lad_protocol::Accumulator::new();
     match acc.feed::<Reply>(&f) {
@@ -499,7 +499,7 @@ fn watchdog_trip_answers_the_pending_move() {
         })
         .unwrap();
     for f in b.host_tx() {
-        b.to_device(&f);
+        b.deliver_to_device(&f);
     }
     b.advance(501_000);
     assert_eq!(b.robot.stops, 2, "Hello stopped once, the watchdog once");
@@ -530,7 +530,7 @@ fn stop_ends_a_running_move_and_both_are_answered() {
         })
         .unwrap();
     for f in b.host_tx() {
-        b.to_device(&f);
+        b.deliver_to_device(&f);
     }
     b.advance(100_000);
     let r = report(b.call(Command::Stop));
