@@ -25,6 +25,9 @@ pub const MAX_PAYLOAD: usize = max(Request::POSTCARD_MAX_SIZE, Reply::POSTCARD_M
 /// Largest frame on the wire, delimiter included. A receiver needs this much buffer.
 pub const MAX_FRAME: usize = cobs::max_encoded_len(MAX_PAYLOAD) + 1;
 
+// PROTOCOL.md §2 states these sizes; a message change that moves them must update the spec.
+const _: () = assert!(MAX_PAYLOAD == 67 && MAX_FRAME == 69);
+
 /// The frame delimiter.
 pub const DELIMITER: u8 = 0x00;
 
@@ -316,13 +319,6 @@ mod tests {
                 }
             }
         }
-    }
-
-    #[test]
-    fn max_sizes_are_small() {
-        // Guard rail: a message growing past this is a design change, not an accident.
-        assert!(MAX_PAYLOAD <= 80, "MAX_PAYLOAD = {MAX_PAYLOAD}");
-        assert!(MAX_FRAME <= 84, "MAX_FRAME = {MAX_FRAME}");
     }
 
     #[test]
