@@ -19,6 +19,7 @@ pub struct Args {}
 const NXT_USB: (u16, u16) = (0x0694, 0x0002);
 
 /// LEGO's Bluetooth OUI, the first half of every NXT's address.
+#[cfg_attr(not(target_os = "linux"), allow(dead_code))]
 const LEGO_OUI: &str = "00:16:53";
 
 /// One device found.
@@ -107,6 +108,8 @@ fn usb_kind(vid: u16, pid: u16, product: Option<&str>) -> String {
     }
 }
 
+// Only the live scan on Linux and the tests use the sysfs reader.
+#[cfg_attr(not(target_os = "linux"), allow(dead_code))]
 fn read_trimmed(path: &Path) -> Option<String> {
     std::fs::read_to_string(path)
         .ok()
@@ -114,6 +117,8 @@ fn read_trimmed(path: &Path) -> Option<String> {
         .filter(|s| !s.is_empty())
 }
 
+// Only the live scan on Linux and the tests use the sysfs reader.
+#[cfg_attr(not(target_os = "linux"), allow(dead_code))]
 fn read_hex16(path: &Path) -> Option<u16> {
     u16::from_str_radix(&read_trimmed(path)?, 16).ok()
 }
@@ -121,6 +126,8 @@ fn read_hex16(path: &Path) -> Option<u16> {
 /// The USB ids (and product string) of the USB device above a sysfs device directory: the
 /// first ancestor with `idVendor` and `idProduct` (for ttyACM the interface's parent, for
 /// ttyUSB one level further up, above the usb-serial port).
+// Only the live scan on Linux and the tests use the sysfs reader.
+#[cfg_attr(not(target_os = "linux"), allow(dead_code))]
 fn usb_ids_above(device: &Path) -> Option<(u16, u16, Option<String>)> {
     let real = device.canonicalize().ok()?;
     real.ancestors().take(5).find_map(|dir| {
@@ -131,6 +138,8 @@ fn usb_ids_above(device: &Path) -> Option<(u16, u16, Option<String>)> {
 }
 
 /// Everything under a sysfs root (`/sys`) whose device file exists under `dev` (`/dev`).
+// Only the live scan on Linux and the tests use the sysfs reader.
+#[cfg_attr(not(target_os = "linux"), allow(dead_code))]
 pub fn scan_sysfs(sys: &Path, dev: &Path) -> Vec<Found> {
     let mut found = Vec::new();
     let tty_dir = sys.join("class/tty");
