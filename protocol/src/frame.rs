@@ -26,7 +26,7 @@ pub const MAX_PAYLOAD: usize = max(Request::POSTCARD_MAX_SIZE, Reply::POSTCARD_M
 pub const MAX_FRAME: usize = cobs::max_encoded_len(MAX_PAYLOAD) + 1;
 
 // PROTOCOL.md §2 states these sizes; a message change that moves them must update the spec.
-const _: () = assert!(MAX_PAYLOAD == 67 && MAX_FRAME == 69);
+const _: () = assert!(MAX_PAYLOAD == 65 && MAX_FRAME == 67);
 
 /// The frame delimiter.
 pub const DELIMITER: u8 = 0x00;
@@ -177,10 +177,13 @@ pub enum Feed<'a, T> {
     },
 }
 
+/// Longest COBS block between two delimiters; more than this is an overflow.
+const MAX_BLOCK: usize = MAX_FRAME - 1;
+
 /// Push-fed frame receiver. No I/O, no allocation, no panics on any input.
 #[derive(Clone)]
 pub struct Accumulator {
-    buf: [u8; MAX_FRAME],
+    buf: [u8; MAX_BLOCK],
     len: usize,
     overflowed: bool,
 }
@@ -204,7 +207,7 @@ impl Accumulator {
     /// An empty accumulator.
     pub const fn new() -> Self {
         Accumulator {
-            buf: [0; MAX_FRAME],
+            buf: [0; MAX_BLOCK],
             len: 0,
             overflowed: false,
         }
