@@ -252,6 +252,8 @@ pub struct NxtDevice {
     out: Vec<u8>,
     /// Wheel speeds (deg/s = ticks/s) of the arc the body is on; (0, 0) when it stands.
     segment: (i64, i64),
+    /// Simulated time at which that arc began.
+    segment_start_us: u64,
     /// The drive motors are blocked by contact while asked for these speeds.
     pushing: Option<(i64, i64)>,
     truth: Option<Box<dyn Write + Send>>,
@@ -304,6 +306,7 @@ impl NxtDevice {
             pending: VecDeque::new(),
             out: Vec::new(),
             segment: (0, 0),
+            segment_start_us: 0,
             pushing: None,
             truth: None,
             truth_error: None,
@@ -312,7 +315,8 @@ impl NxtDevice {
     }
 
     /// Write a [`TruthLine`] (JSON, one per line, flushed) every time the drive motors stop:
-    /// at the end of a move (after the overshoot) and at contact. `left`/`right` are the drive
+    /// at the end of a move (after the overshoot) and at contact (also when a motion meets the
+    /// obstacle at the instant it starts, so every move into a wall has its line). `left`/`right` are the drive
     /// motors' TachoCount (whole degrees since power-on; no LCP command resets it).
     pub fn with_truth_log(mut self, log: Box<dyn Write + Send>) -> NxtDevice {
         self.truth = Some(log);
@@ -598,9 +602,12 @@ impl NxtDevice {
         let speed = |s: i64| s.clamp(i64::from(i16::MIN), i64::from(i16::MAX)) as i16;
         self.sim.set_speed(speed(wanted.0), speed(wanted.1), t);
         self.segment = wanted;
-        if wanted == (0, 0) && was_moving {
+        // A motion replaced at the instant it began (a host stopping one wheel, then the
+        // other, in one burst) has not moved the robot: nothing to log.
+        if wanted == (0, 0) && was_moving && t > self.segment_start_us {
             self.log_truth(t, false);
         }
+        self.segment_start_us = t;
     }
 
     fn log_truth(&mut self, t_us: u64, stalled: bool) {
