@@ -31,6 +31,8 @@ struct Brick {
     child: Child,
     stdout: BufReader<ChildStdout>,
     port: File,
+    /// The pty's path from the `pty:` line.
+    path: PathBuf,
     /// Bytes read but not yet returned as a frame.
     buf: Vec<u8>,
 }
@@ -67,6 +69,7 @@ impl Brick {
             child,
             stdout,
             port,
+            path,
             buf: Vec::new(),
         }
     }
@@ -164,7 +167,15 @@ fn drive(brick: &mut Brick, power: i8, degrees: u32) {
 
 #[test]
 fn identity_and_status_replies_are_byte_exact() {
-    let mut brick = Brick::start(&["--time-scale", "0"]);
+    let dir = scratch("identity");
+    let link = dir.join("rfcomm0");
+    let mut brick = Brick::start(&[
+        "--time-scale",
+        "0",
+        "--link",
+        link.to_str().expect("utf-8 path"),
+    ]);
+    assert_eq!(fs::read_link(&link).expect("the link"), brick.path);
     // GETFIRMWAREVERSION: protocol 1.124, firmware 1.29 (minor before major).
     brick.write(&[0x02, 0x00, 0x01, 0x88]);
     assert_eq!(
@@ -200,6 +211,10 @@ fn identity_and_status_replies_are_byte_exact() {
     brick.write(&[0x04, 0x00, 0x00, 0x0A, 0xFF, 0x00]);
     assert_eq!(brick.recv(), [0x03, 0x00, 0x02, 0x0A, 0xC0]);
     brick.stop();
+    assert!(
+        fs::symlink_metadata(&link).is_err(),
+        "the link is removed at exit"
+    );
 }
 
 #[test]
