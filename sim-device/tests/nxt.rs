@@ -323,8 +323,9 @@ fn an_obstacle_stops_the_tacho_count() {
 #[test]
 fn real_time_moves_take_their_time() {
     let mut brick = Brick::start(&[]);
-    drive(&mut brick, 50, 45);
+    // Before the write: the brick cannot start the move earlier than this.
     let started = Instant::now();
+    drive(&mut brick, 50, 45);
     let mut polls = 0;
     // Poll until idle, as a client does: 45 degrees at 450 deg/s take 100 ms.
     let s = loop {
@@ -339,7 +340,7 @@ fn real_time_moves_take_their_time() {
         );
     };
     assert!(
-        started.elapsed().as_millis() >= 99,
+        started.elapsed().as_millis() >= 100,
         "{:?}",
         started.elapsed()
     );
