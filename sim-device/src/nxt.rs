@@ -543,11 +543,17 @@ impl NxtDevice {
             if now >= t {
                 break;
             }
-            let step_end = self.brick.next_event_us().map_or(t, |e| e.min(t));
+            // An event due now (never expected, but cheap to survive) is stepped over by 1 µs,
+            // so every round makes progress and `now < step_end <= t`.
+            let step_end = self
+                .brick
+                .next_event_us()
+                .map_or(t, |e| e.min(t))
+                .max(now.saturating_add(1));
             self.sim.advance_to(step_end);
             if self.segment != (0, 0) && self.sim.activity() == Activity::Stalled {
                 // Contact: the brick turns its shafts up to the contact µs, then stalls.
-                let contact = self.sim.last_end_us().clamp(now, step_end);
+                let contact = self.sim.last_end_us().max(now).min(step_end);
                 self.brick.advance_to(contact);
                 self.pushing = Some(self.segment);
                 self.block(true);

@@ -251,3 +251,42 @@ fn a_world_that_does_not_count_degrees_is_refused() {
         Err(NxtError::TicksPerRev(720))
     ));
 }
+
+proptest::proptest! {
+    /// Any bytes at any times, in a world with an obstacle and bounds, with noise: no panic,
+    /// the pose stays finite and outside the obstacle, both clocks agree.
+    #[test]
+    fn any_input_is_survived(
+        chunks in proptest::collection::vec(
+            (proptest::collection::vec(proptest::prelude::any::<u8>(), 0..80), 0u64..400_000),
+            0..40,
+        ),
+        valid in proptest::collection::vec((0u8..3, -100i8..=100, 0u32..400, 0u64..300_000), 0..20),
+        fast in proptest::prelude::any::<bool>(),
+    ) {
+        let world = World {
+            obstacles: vec![Obstacle::Disc { x: 0.0, y: 15.0, r: 4.0 }],
+            bounds: Some([-30.0, -30.0, 30.0, 30.0]),
+            noise: crate::physics::Noise::realistic(),
+            ..World::default()
+        };
+        let scale = if fast { 0.0 } else { 1.0 };
+        let mut dev = device(world, scale, Latency::Bluetooth);
+        let mut wall = 0u64;
+        for ((bytes, dt), (port, power, limit, dt2)) in chunks.iter().zip(valid.iter().cycle()) {
+            wall += dt;
+            dev.handle_input(bytes, wall);
+            let port = [OutputPort::A, OutputPort::B, OutputPort::C][usize::from(*port)];
+            let go = framed(&SetOutputState::regulated(port, *power, *limit), ReplyMode::None);
+            dev.handle_input(&go, wall);
+            wall += dt2;
+            dev.handle_input(&framed(&GetOutputState { port }, ReplyMode::Required), wall);
+            dev.poll(wall);
+            dev.output_mut().clear();
+            let pose = dev.sim().pose();
+            proptest::prop_assert!(pose.x.is_finite() && pose.y.is_finite() && pose.theta.is_finite());
+            proptest::prop_assert!(dev.sim().world().clearance(pose.x, pose.y) > -1e-6, "{:?}", pose);
+            proptest::prop_assert_eq!(dev.sim().time_us(), dev.brick().now_us());
+        }
+    }
+}
