@@ -16,8 +16,9 @@
 //! (integer deg/s = ticks/s, µs-exact durations). When the body touches an obstacle or the field
 //! bounds, both drive motors are blocked ([`EmulatedBrick::set_blocked`]) at that microsecond:
 //! the tacho counters stop while the firmware keeps pushing, as on a real robot against a wall.
-//! The motors stay blocked until a command changes what they are asked to do; then the body
-//! tries the new motion (backing away frees it, pushing on stalls again at once).
+//! The motors stay blocked until what they are asked to do changes (a command, or one motor's
+//! overshoot running out); then the body tries the new motion (backing away frees it, pushing
+//! on stalls again at once). Time goes on while they push, as it would on a real robot.
 //! Wheel noise (slip) is drawn once per arc, i.e. whenever the drive speeds change.
 //!
 //! # Time
@@ -53,6 +54,18 @@
 //! changes a trajectory. Telegrams are executed when they arrive; replies leave in order (a
 //! reply is never sent before an earlier one). Telegrams without reply cost nothing. In fast mode
 //! the delay is wall time only: simulated time does not move for it.
+//!
+//! # Command line
+//!
+//! `sim-device --personality nxt [--world FILE] [--seed N] [--noise none|realistic]
+//! [--time-scale F] [--latency none|bluetooth] [--nxt-ports L,R] [--nxt-reverse]
+//! [--truth-log FILE] [--link PATH] [--once]`: the same first line `pty: <path>`, `--link`,
+//! `--once` and SIGTERM/SIGINT handling as the robot personality. `--nxt-ports` names the left
+//! and right drive motors (default `B,C`); `--nxt-reverse` says positive power drives the robot
+//! backwards. The world file is the robot personality's; its `ticks_per_rev` must be 360 and
+//! its `max_speed` does not apply (see [`NxtDevice::new`]). The brick is the emulator's default
+//! (name "NXT", firmware 1.29, 8.2 V, 10-minute sleep timer; asleep, it answers nothing until
+//! the process restarts). `--faults` is for the lad protocol and is refused here.
 
 mod serve;
 
