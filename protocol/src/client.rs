@@ -86,6 +86,13 @@ pub struct Client<T> {
     epoch: Instant,
     last_tx: Instant,
     keepalive: Option<Duration>,
+    /// When a reply last arrived, and the retransmission count then: more retransmissions
+    /// since mean the link is losing frames.
+    last_heard: Instant,
+    retransmitted_when_heard: u32,
+    last_ping: Instant,
+    /// Keep-alive pings still in flight.
+    pings: Vec<u8>,
     buf: Box<[u8; 512]>,
 }
 
@@ -99,6 +106,10 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
             epoch: now,
             last_tx: now,
             keepalive: None,
+            last_heard: now,
+            retransmitted_when_heard: 0,
+            last_ping: now,
+            pings: Vec::new(),
             buf: Box::new([0; 512]),
         }
     }
@@ -119,7 +130,9 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
 
     /// Send a command and wait for its reply, retransmitting as the link decides. While waiting,
     /// a keep-alive `Ping` goes out whenever the host has been silent for half the armed
-    /// watchdog period, so a long `Move` does not trip the watchdog.
+    /// watchdog period, so a long `Move` does not trip the watchdog; and, once frames are being
+    /// lost (a retransmission with no reply since), every third of the period without a reply,
+    /// so that a few lost frames in a row cannot starve the watchdog (PROTOCOL.md §5).
     pub async fn request(&mut self, command: Command) -> Result<Response, ClientError> {
         let name = command_name(&command);
         let seq = self.link.send(command).map_err(|LinkError::Busy| {
@@ -130,7 +143,16 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
             self.flush().await?;
             while let Some(ev) = self.link.poll_event() {
                 match ev {
-                    LinkEvent::Reply { seq: s, response } if s == seq => return Ok(response),
+                    LinkEvent::Reply { seq: s, response } if s == seq => {
+                        // The answer proves the device heard us: pings still out have done
+                        // their job. Waiting on would be worse than useless, because their
+                        // cached replies may be gone from the device by the time a retransmission
+                        // asks (8 are kept), and they would end as timeouts.
+                        for p in self.pings.drain(..) {
+                            self.link.abandon(p);
+                        }
+                        return Ok(response);
+                    }
                     LinkEvent::TimedOut { seq: s } if s == seq => {
                         let attempts = 1 + self.link.stats().retransmitted - attempts_before;
                         return Err(ClientError::Timeout {
@@ -146,8 +168,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
                 .link
                 .next_deadline()
                 .map(|us| self.epoch + Duration::from_micros(us));
-            if let Some(k) = self.keepalive {
-                let ping_at = self.last_tx + k / 2;
+            if let Some(ping_at) = self.ping_at() {
                 deadline = Some(deadline.map_or(ping_at, |d| d.min(ping_at)));
             }
             let deadline = deadline.unwrap_or_else(|| Instant::now() + Duration::from_secs(1));
@@ -155,7 +176,14 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
                 read = self.io.read(&mut self.buf[..]) => {
                     match read {
                         Ok(0) => return Err(ClientError::Disconnected),
-                        Ok(n) => self.link.handle_input(&self.buf[..n]),
+                        Ok(n) => {
+                            let replies = self.link.stats().replies;
+                            self.link.handle_input(&self.buf[..n]);
+                            if self.link.stats().replies != replies {
+                                self.last_heard = Instant::now();
+                                self.retransmitted_when_heard = self.link.stats().retransmitted;
+                            }
+                        }
                         Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
                         Err(e) => return Err(io_error(e)),
                     }
@@ -163,14 +191,27 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
                 _ = tokio::time::sleep_until(deadline) => {
                     let now = self.now_us();
                     self.link.handle_timeout(now);
-                    if let Some(k) = self.keepalive {
-                        if self.last_tx.elapsed() >= k / 2 && self.link.in_flight() < crate::host::MAX_IN_FLIGHT {
-                            let _ = self.link.send(Command::Ping);
+                    let due = self.ping_at().is_some_and(|t| t <= Instant::now());
+                    if due && self.link.in_flight() < crate::host::MAX_IN_FLIGHT {
+                        if let Ok(p) = self.link.send(Command::Ping) {
+                            self.pings.push(p);
                         }
+                        self.last_ping = Instant::now();
                     }
                 }
             }
         }
+    }
+
+    /// When the next keep-alive `Ping` is due, if the watchdog is armed.
+    fn ping_at(&self) -> Option<Instant> {
+        let k = self.keepalive?;
+        let quiet = self.last_tx + k / 2;
+        if self.link.stats().retransmitted == self.retransmitted_when_heard {
+            return Some(quiet);
+        }
+        let unanswered = self.last_heard.max(self.last_ping) + k / 3;
+        Some(quiet.min(unanswered))
     }
 
     async fn flush(&mut self) -> Result<(), ClientError> {

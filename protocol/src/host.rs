@@ -9,7 +9,7 @@
 
 use heapless::Deque;
 
-use crate::frame::{Accumulator, Feed, FrameBuf, FrameError};
+use crate::frame::{Accumulator, Feed, FrameBuf, FrameError, DELIMITER, MAX_FRAME};
 use crate::message::{Command, Reply, Request, Response};
 
 /// Most requests in flight at once (a motion plus keep-alive pings is the usual case).
@@ -88,7 +88,13 @@ pub enum LinkError {
 #[derive(Debug, Clone)]
 struct InFlight {
     seq: u8,
-    frame: FrameBuf,
+    /// A lone delimiter, then the frame: a retransmission is sent with the delimiter in front
+    /// (see [`HostLink::poll_transmit`]), a first attempt without.
+    wire: [u8; MAX_FRAME + 1],
+    /// Length of `wire` in use (the frame plus the leading delimiter).
+    wire_len: usize,
+    /// Whether the frame has been written at least once.
+    sent: bool,
     /// When to retransmit (or give up); `None` until first transmitted.
     deadline_us: Option<u64>,
     timeout_us: u64,
@@ -145,11 +151,16 @@ impl HostLink {
         let seq = self.next_seq;
         let timeout_us = self.config.timeout_us + command.busy_us();
         let frame = FrameBuf::new(&Request { seq, command }).map_err(|_| LinkError::Busy)?;
+        let mut wire = [DELIMITER; MAX_FRAME + 1];
+        let bytes = frame.as_bytes();
+        wire[1..=bytes.len()].copy_from_slice(bytes);
         self.next_seq = self.next_seq.wrapping_add(1);
         self.stats.requests += 1;
         self.in_flight[slot] = Some(InFlight {
             seq,
-            frame,
+            wire,
+            wire_len: bytes.len() + 1,
+            sent: false,
             deadline_us: None,
             timeout_us,
             retries_left: self.config.max_retries,
@@ -175,12 +186,19 @@ impl HostLink {
     }
 
     /// The next frame to write, if any. The link assumes it is written at `now_us`.
+    ///
+    /// A retransmission comes with a lone 0x00 in front (PROTOCOL.md §5): if the delimiter of
+    /// an earlier frame was lost on the way, its remains would otherwise merge with the
+    /// retransmission and take it down too. The receiver ignores the empty frame this makes.
     pub fn poll_transmit(&mut self, now_us: u64) -> Option<&[u8]> {
         let f = self.in_flight.iter_mut().flatten().find(|f| f.needs_tx)?;
         f.needs_tx = false;
         f.deadline_us = Some(now_us + f.timeout_us);
-        self.stats.bytes_sent += f.frame.as_bytes().len() as u64;
-        Some(f.frame.as_bytes())
+        let start = if f.sent { 0 } else { 1 };
+        f.sent = true;
+        let bytes = &f.wire[start..f.wire_len];
+        self.stats.bytes_sent += bytes.len() as u64;
+        Some(bytes)
     }
 
     /// When [`handle_timeout`](Self::handle_timeout) must next run.
@@ -272,4 +290,56 @@ fn push(events: &mut Deque<LinkEvent, EVENTS>, ev: LinkEvent) {
         return;
     }
     let _ = events.push_back(ev);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_retransmission_starts_with_a_lone_delimiter() {
+        let mut link = HostLink::new(
+            LinkConfig {
+                timeout_us: 1000,
+                max_retries: 2,
+            },
+            7,
+        );
+        let seq = link.send(Command::Ping).unwrap();
+        let first = link.poll_transmit(0).unwrap().to_vec();
+        let want = FrameBuf::new(&Request {
+            seq,
+            command: Command::Ping,
+        })
+        .unwrap();
+        assert_eq!(first, want.as_bytes(), "a first attempt is the bare frame");
+        link.handle_timeout(1000);
+        let again = link.poll_transmit(1000).unwrap().to_vec();
+        assert_eq!(again[0], DELIMITER);
+        assert_eq!(&again[1..], want.as_bytes());
+        assert_eq!(link.stats().bytes_sent, (2 * first.len() + 1) as u64);
+        // A frame whose end was lost, then the retransmission: the receiver still gets that.
+        let mut acc = Accumulator::new();
+        // (Its last two bytes: a CRC byte and the delimiter.)
+        let mut wire = first[..first.len() - 2].to_vec();
+        wire.extend_from_slice(&again);
+        let mut rest = &wire[..];
+        let mut got = Vec::new();
+        loop {
+            match acc.feed::<Request>(rest) {
+                Feed::Consumed => break,
+                Feed::Frame { msg, remaining } => {
+                    (got, rest) = ([got, vec![msg]].concat(), remaining)
+                }
+                Feed::Corrupt { remaining, .. } | Feed::Overflow { remaining } => rest = remaining,
+            }
+        }
+        assert_eq!(
+            got,
+            [Request {
+                seq,
+                command: Command::Ping
+            }]
+        );
+    }
 }

@@ -1,0 +1,352 @@
+//! Link faults across real processes and ptys (issue 5, "Fault injection"): dropped, corrupted,
+//! duplicated and delayed frames in both directions never make the robot execute a command
+//! twice or a corrupted one, and in deterministic fast mode the trajectory is the same with
+//! and without them.
+//!
+//! The proof is the emulator's truth log, written by the device itself: one line per motion
+//! it actually executed. Under faults it must have exactly as many lines as the trajectory has
+//! steps, with exactly the trajectory's cumulative ticks, so no motion ran twice (one line too
+//! many, every later count off) and no damaged Move ran (its ticks would differ).
+
+use std::io::{BufRead, BufReader, Read};
+use std::path::Path;
+use std::process::{Command, Stdio};
+
+use lad::experiment::Experiment;
+use lad_tests::*;
+use serde_json::Value;
+
+/// The rates issue 5 asks to survive.
+const FAULTS: &str = "drop=0.05,corrupt=0.01,duplicate=0.01,delay=0-20ms";
+
+fn lines(path: &Path) -> Vec<Value> {
+    std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("bad JSON line {l}: {e}")))
+        .collect()
+}
+
+fn summary(out: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
+}
+
+/// `lad run` in fast mode; `extra` adds `--faults`, say.
+fn lad_run(robot: &str, out: &Path, experiment: u8, seed: u64, extra: &[&str]) {
+    let o = Command::new(bin("lad"))
+        .args(["run", "--robot", robot, "--time-scale", "0", "--quiet"])
+        .args([
+            "--experiment",
+            &experiment.to_string(),
+            "--seed",
+            &seed.to_string(),
+        ])
+        .args(extra)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "lad run {extra:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// The trajectory fields that must not change (not the clocks or latencies, which do).
+const SAME: [&str; 8] = [
+    "step",
+    "action",
+    "response",
+    "probabilities",
+    "pose",
+    "distance",
+    "ticks",
+    "stalled",
+];
+
+#[track_caller]
+fn assert_same_trajectory(a: &[Value], b: &[Value], what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: number of steps");
+    for (x, y) in a.iter().zip(b) {
+        for key in SAME {
+            assert_eq!(x[key], y[key], "{what}, step {}: {key}", x["step"]);
+        }
+    }
+}
+
+/// One truth line per step, with the step's cumulative ticks: every motion executed once, and
+/// none of them a damaged one.
+#[track_caller]
+fn assert_executed_once(truth: &[Value], trajectory: &[Value]) {
+    assert_eq!(
+        truth.len(),
+        trajectory.len(),
+        "motions executed by the device vs steps"
+    );
+    for (t, s) in truth.iter().zip(trajectory) {
+        assert_eq!(
+            [t["left"].clone(), t["right"].clone()],
+            [s["ticks"][0].clone(), s["ticks"][1].clone()],
+            "step {}: ticks the device reached vs the trajectory",
+            s["step"]
+        );
+    }
+}
+
+/// The `link` block counted faults and survived them.
+#[track_caller]
+fn assert_faults_counted(link: &Value) {
+    assert!(link["retransmitted"].as_u64().unwrap() > 0, "{link}");
+    assert!(link["corrupt"].as_u64().unwrap() > 0, "{link}");
+    assert_eq!(link["timeouts"], 0, "no request gave up: {link}");
+    let injected = &link["injected"];
+    for key in ["dropped", "corrupted", "duplicated", "delayed"] {
+        let n = injected["to_device"][key].as_u64().unwrap()
+            + injected["to_host"][key].as_u64().unwrap();
+        assert!(n > 0, "{key}: {injected}");
+    }
+}
+
+/// Same seed, same trajectory: through a faulty link, through a perfect one, and in batch mode
+/// (in-process physics).
+#[track_caller]
+fn faults_change_nothing(experiment: u8, seed: u64, fault_seed: u64) {
+    let clean = temp_dir(&format!("faults-clean-{experiment}"));
+    let faulty = temp_dir(&format!("faults-faulty-{experiment}"));
+    let spec = format!("{FAULTS},seed={fault_seed}");
+    lad_run("sim", &clean, experiment, seed, &[]);
+    lad_run("sim", &faulty, experiment, seed, &["--faults", &spec]);
+    let (a, b) = (
+        lines(&clean.join("trajectory.jsonl")),
+        lines(&faulty.join("trajectory.jsonl")),
+    );
+    assert_same_trajectory(&a, &b, "with vs without faults");
+    let trace =
+        lad::batch::trace_episode(&Experiment::preset(experiment).unwrap(), seed, 0).unwrap();
+    let batch: Vec<Value> = trace
+        .records
+        .iter()
+        .map(|r| serde_json::to_value(r).unwrap())
+        .collect();
+    assert_same_trajectory(&batch, &b, "batch vs faults");
+    // The device's own record: every motion once, none corrupted; true poses as without faults.
+    let (ta, tb) = (
+        lines(&clean.join("truth.jsonl")),
+        lines(&faulty.join("truth.jsonl")),
+    );
+    assert_executed_once(&tb, &b);
+    assert_eq!(ta, tb, "truth logs with and without faults");
+    let s = summary(&faulty);
+    assert_faults_counted(&s["link"]);
+    assert!(summary(&clean)["link"].get("injected").is_none());
+    assert_eq!(summary(&clean)["link"]["retransmitted"], 0);
+}
+
+#[test]
+fn same_seed_same_trajectory_under_faults_experiment_1() {
+    faults_change_nothing(1, 7, 1);
+}
+
+#[test]
+fn same_seed_same_trajectory_under_faults_with_obstacles_experiment_4() {
+    // Obstacles make some motions stall at contact: their replies carry `Stalled`, and a
+    // retransmitted one must get that cached reply rather than a second motion.
+    faults_change_nothing(4, 11, 2);
+}
+
+/// The `sim-device` binary's `--faults`, with `lad` as an ordinary host on `serial:`: the bad
+/// link sits in another process, and the device's counters (printed at exit) show it skipped
+/// corrupt frames and answered duplicates from its cache.
+#[test]
+fn sim_device_faults_flag_with_lad_as_host() {
+    let out = temp_dir("faults-sim-device");
+    let truth = out.join("device-truth.jsonl");
+    let mut dev = Command::new(bin("sim-device"))
+        .args([
+            "--time-scale",
+            "0",
+            "--faults",
+            &format!("{FAULTS},seed=3"),
+            "--truth-log",
+        ])
+        .arg(&truth)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(dev.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let pty = line
+        .strip_prefix("pty: ")
+        .unwrap_or_else(|| panic!("first line {line:?}"))
+        .trim_end()
+        .to_string();
+    lad_run(&format!("serial:{pty}"), &out, 1, 7, &[]);
+    // SIGTERM: an orderly exit, which prints the counters.
+    assert!(Command::new("kill")
+        .args(["-TERM", &dev.id().to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let mut err = String::new();
+    dev.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert!(dev.wait().unwrap().success(), "{err}");
+
+    let steps = lines(&out.join("trajectory.jsonl"));
+    let trace = lad::batch::trace_episode(&Experiment::preset(1).unwrap(), 7, 0).unwrap();
+    let batch: Vec<Value> = trace
+        .records
+        .iter()
+        .map(|r| serde_json::to_value(r).unwrap())
+        .collect();
+    assert_same_trajectory(&batch, &steps, "batch vs lad on sim-device --faults");
+    assert_executed_once(&lines(&truth), &steps);
+
+    let s = summary(&out);
+    assert!(
+        s["link"]["retransmitted"].as_u64().unwrap() > 0,
+        "{}",
+        s["link"]
+    );
+    assert!(s["link"]["corrupt"].as_u64().unwrap() > 0, "{}", s["link"]);
+    assert_eq!(s["link"]["timeouts"], 0);
+    // `faults: {json} device: frames=… corrupt=… executed=… duplicates=… stale=…`
+    let report = err
+        .lines()
+        .find_map(|l| l.strip_prefix("faults: "))
+        .unwrap_or_else(|| panic!("no faults line in {err:?}"));
+    let (json, device) = report.split_once(" device: ").unwrap();
+    let injected: Value = serde_json::from_str(json).unwrap();
+    assert!(
+        injected["to_device"]["corrupted"].as_u64().unwrap()
+            + injected["to_device"]["dropped"].as_u64().unwrap()
+            > 0
+    );
+    let count = |key: &str| -> u64 {
+        device
+            .split_whitespace()
+            .find_map(|kv| kv.strip_prefix(&format!("{key}=")))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{key} in {device}"))
+    };
+    assert!(
+        count("corrupt") > 0,
+        "the device skipped damaged frames: {device}"
+    );
+    assert!(
+        count("duplicates") > 0,
+        "the device answered repeats from its cache: {device}"
+    );
+    assert_eq!(count("stale"), 0, "{device}");
+}
+
+#[test]
+fn conformance_passes_through_a_faulty_link() {
+    let o = Command::new(bin("lad"))
+        .args([
+            "conformance",
+            "--robot",
+            "sim",
+            "--faults",
+            &format!("{FAULTS},seed=1"),
+        ])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(text.contains(" 0 failed"), "{text}");
+    for check in [
+        "faulty link: every command executed once",
+        "faulty link: duplicated frames executed once",
+        "faulty link: corrupted frames never executed",
+        "retransmitted command executed once",
+    ] {
+        assert!(
+            text.lines()
+                .any(|l| l.starts_with("pass") && l.contains(check)),
+            "{check}: {text}"
+        );
+    }
+    assert!(
+        text.contains("faults: drop=0.05,corrupt=0.01,duplicate=0.01,delay=0-20ms,seed=1"),
+        "{text}"
+    );
+    // The probe really had to resend.
+    let resent: u64 = text
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("probe: "))
+        .and_then(|l| l.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{text}"));
+    assert!(resent > 0, "{text}");
+}
+
+#[test]
+fn bad_fault_specs_are_refused_with_one_line() {
+    let out = temp_dir("faults-bad");
+    // Our own errors are one line; clap's usage errors add a "try --help" line after the one
+    // that names the problem, so check the first line.
+    let cases: [(&[&str], &str); 5] = [
+        (
+            &["run", "--robot", "sim", "--faults", "drop=2"],
+            "drop must be a probability in [0, 1]",
+        ),
+        (
+            &["run", "--robot", "sim", "--faults", "loss=0.1"],
+            "unknown fault 'loss'",
+        ),
+        (
+            &["run", "--robot", "sim", "--faults", "delay=5-1ms"],
+            "delay=5-1ms",
+        ),
+        (
+            &["run", "--robot", "serial:/dev/null", "--faults", "drop=0.1"],
+            "--faults needs --robot sim",
+        ),
+        (
+            &[
+                "conformance",
+                "--robot",
+                "serial:/dev/null",
+                "--faults",
+                "drop=0.1",
+            ],
+            "--faults needs --robot sim",
+        ),
+    ];
+    for (args, want) in cases {
+        let mut cmd = Command::new(bin("lad"));
+        cmd.args(args);
+        if args[0] == "run" {
+            cmd.arg("--out").arg(&out);
+        }
+        let o = cmd.output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?}");
+        assert!(
+            err.lines().next().unwrap_or("").contains(want),
+            "{args:?}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    let o = Command::new(bin("sim-device"))
+        .args(["--faults", "seed=x"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.lines()
+            .next()
+            .unwrap_or("")
+            .contains("seed=x: the seed must be a whole number"),
+        "{err}"
+    );
+}
