@@ -410,3 +410,30 @@ fn with_once_the_brick_exits_when_the_host_hangs_up() {
     let status = brick.child.wait().expect("wait");
     assert!(status.success(), "{status:?}");
 }
+
+/// nxt-python, the widely used Python library, through its `/dev/rfcomm*` backend. Needs an
+/// interpreter with nxt-python 3: set `LAD_NXT_PYTHON=/path/to/python` (skipped otherwise).
+#[test]
+fn the_python_library_talks_to_the_brick() {
+    let Some(python) = std::env::var_os("LAD_NXT_PYTHON") else {
+        eprintln!("skipped: set LAD_NXT_PYTHON to a Python with nxt-python installed");
+        return;
+    };
+    let brick = Brick::start(&["--time-scale", "0"]);
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/nxt_python_client.py"
+    );
+    let out = Process::new(python)
+        .arg(script)
+        .arg(&brick.path)
+        .output()
+        .expect("run the Python client");
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    brick.stop();
+}
