@@ -315,7 +315,11 @@ fn retransmitted_move_is_executed_once() {
     let again = b.host_tx();
     // Byte-identical, behind a lone delimiter that flushes any remains of a damaged frame.
     assert_eq!(again[0][0], 0, "a retransmission starts with a lone 0x00");
-    assert_eq!(again[0][1..], frames[0][..], "and is byte-identical after it");
+    assert_eq!(
+        again[0][1..],
+        frames[0][..],
+        "and is byte-identical after it"
+    );
     b.deliver_to_device(&again[0]);
     // And a duplicate of the duplicate, as a bad link might produce.
     b.deliver_to_device(&again[0]);
