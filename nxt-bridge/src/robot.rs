@@ -13,9 +13,12 @@
 //! - After a `Move`, the bridge predicts when it ends from the power it sent
 //!   ([`DEG_PER_S_PER_POWER`]) plus [`SETTLE_US`] for the braked overshoot, reports that
 //!   instant as [`Robot::next_event_us`], and reads both motors then. A move whose motors are
-//!   both idle is done: two reply-requested telegrams per automaton step. If the brick is
-//!   slower than predicted (a real motor ramping up, a low battery) it re-reads every
-//!   [`RECHECK_US`].
+//!   both idle is done: two reply-requested telegrams per automaton step. A reading before
+//!   the predicted end never ends the move, even with both limits reached, because a braked
+//!   motor runs on for a few ms after its limit and the step's report must include that. If
+//!   the brick is slower than predicted (a real motor ramping up, a low battery) it re-reads
+//!   every [`RECHECK_US`], and a move seen ending at a re-check is read once more, after
+//!   [`SETTLE_US`], if anyone asks while idle.
 //! - While idle the encoders cannot change, so readings are cached; while running (a
 //!   `SetSpeed`, or a `GetReport` during a `Move`) at most one reading per [`READ_INTERVAL_US`].
 //! - A move that makes no progress for [`STALL_US`] after its predicted end is braked and
@@ -148,6 +151,8 @@ pub struct NxtRobot<T: Transport> {
     stale: bool,
     /// No reading during a move before this time (the move's start plus the read interval).
     no_read_before_us: u64,
+    /// A move was seen ending late: the idle reading is final only after this time.
+    settle_at_us: Option<u64>,
     last_keepalive_us: Option<u64>,
     failed: bool,
     failure: Option<String>,
@@ -222,6 +227,7 @@ impl<T: Transport> NxtRobot<T> {
             read_at_us: 0,
             stale: true,
             no_read_before_us: 0,
+            settle_at_us: None,
             last_keepalive_us: None,
             failed: false,
             failure: None,
@@ -400,8 +406,19 @@ impl<T: Transport> NxtRobot<T> {
             }
         }
         if !l_busy && !r_busy {
+            if now_us < check_at_us {
+                // The tacho limits are reached, but a braked motor runs on for a few ms after
+                // its limit: a reading now would miss that overshoot. Stay "moving" until the
+                // predicted end, which includes the settling time, and read again then.
+                return;
+            }
             self.motion = Motion::Idle;
             self.activity = Activity::Idle;
+            if stall_ref.is_some() {
+                // Seen idle only at a re-check, so the limit may have been reached just now:
+                // read once more when any overshoot is over, should anyone ask while idle.
+                self.settle_at_us = Some(now_us.saturating_add(SETTLE_US));
+            }
             return;
         }
         if now_us < check_at_us {
@@ -460,6 +477,7 @@ impl<T: Transport> Robot for NxtRobot<T> {
 
     fn start_move(&mut self, left: i32, right: i32, speed: u16, now_us: u64) {
         self.keepalive(now_us);
+        self.settle_at_us = None;
         let big = u64::from(left.unsigned_abs().max(right.unsigned_abs()));
         let mut longest_us = 0u64;
         for (i, ticks) in [(0usize, left), (1usize, right)] {
@@ -560,7 +578,9 @@ impl<T: Transport> Robot for NxtRobot<T> {
         self.keepalive(now_us);
         match self.motion {
             Motion::Idle => {
-                if self.stale {
+                let settled = self.settle_at_us.is_some_and(|t| now_us >= t);
+                if self.stale || settled {
+                    self.settle_at_us = None;
                     self.refresh(now_us);
                 }
             }
