@@ -2,14 +2,15 @@
 //! plumbing the `lad` binary's subcommands share.
 //!
 //! Layout: pure, sans-IO logic (`automaton`, `odometry`, `engine`, `experiment`) is driven by
-//! thin drivers: the live loop over a protocol link (`cmd/run.rs`) and in-process batch
-//! simulation (`cmd/batch.rs`) feed the very same [`engine`].
+//! thin drivers: the live loop over a protocol link ([`live`], shared by `lad run` and
+//! `lad serve`) and in-process batch simulation (`cmd/batch.rs`) feed the very same [`engine`].
 
 pub mod automaton;
 pub mod batch;
 pub mod conformance;
 pub mod engine;
 pub mod experiment;
+pub mod live;
 pub mod odometry;
 pub mod plot;
 pub mod resources;
