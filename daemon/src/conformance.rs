@@ -208,7 +208,9 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Probe<T> {
             match self.recv(seq, rt.timeout + busy).await {
                 Err(ProbeError::Silent(_)) => {
                     self.retransmissions += 1;
-                    self.write(frame).await?;
+                    // Behind a lone delimiter, as PROTOCOL.md §5 recommends to hosts: remains
+                    // of a damaged frame must not swallow the copy.
+                    self.write(&[&[0u8][..], frame].concat()).await?;
                 }
                 other => return other,
             }

@@ -78,6 +78,11 @@ fn command_name(c: &Command) -> &'static str {
     }
 }
 
+/// Keep-alive pings per request sent because frames are being lost: with up to
+/// `MAX_IN_FLIGHT - 1` other requests answered meanwhile, the device's 8-reply cache still holds
+/// the answer to the request being retransmitted.
+const MAX_LOSSY_PINGS: u8 = 3;
+
 /// An async protocol client.
 #[derive(Debug)]
 pub struct Client<T> {
@@ -91,8 +96,10 @@ pub struct Client<T> {
     last_heard: Instant,
     retransmitted_when_heard: u32,
     last_ping: Instant,
-    /// Keep-alive pings still in flight.
+    /// Keep-alive pings sent during the current request (answered or not).
     pings: Vec<u8>,
+    /// How many of those went out because frames were being lost.
+    lossy_pings: u8,
     buf: Box<[u8; 512]>,
 }
 
@@ -110,6 +117,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
             retransmitted_when_heard: 0,
             last_ping: now,
             pings: Vec::new(),
+            lossy_pings: 0,
             buf: Box::new([0; 512]),
         }
     }
@@ -151,6 +159,7 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
                         for p in self.pings.drain(..) {
                             self.link.abandon(p);
                         }
+                        self.lossy_pings = 0;
                         return Ok(response);
                     }
                     LinkEvent::TimedOut { seq: s } if s == seq => {
@@ -193,8 +202,12 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
                     self.link.handle_timeout(now);
                     let due = self.ping_at().is_some_and(|t| t <= Instant::now());
                     if due && self.link.in_flight() < crate::host::MAX_IN_FLIGHT {
+                        let quiet = self.keepalive.is_some_and(|k| self.last_tx.elapsed() >= k / 2);
                         if let Ok(p) = self.link.send(Command::Ping) {
                             self.pings.push(p);
+                            if !quiet {
+                                self.lossy_pings += 1;
+                            }
                         }
                         self.last_ping = Instant::now();
                     }
@@ -207,7 +220,10 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
     fn ping_at(&self) -> Option<Instant> {
         let k = self.keepalive?;
         let quiet = self.last_tx + k / 2;
-        if self.link.stats().retransmitted == self.retransmitted_when_heard {
+        let lossy = self.link.stats().retransmitted != self.retransmitted_when_heard;
+        // Every ping's answer takes a place in the device's cache of 8 replies; a request whose
+        // answer was lost is answered from there, so our own pings must not push it out.
+        if !lossy || self.lossy_pings >= MAX_LOSSY_PINGS {
             return Some(quiet);
         }
         let unanswered = self.last_heard.max(self.last_ping) + k / 3;

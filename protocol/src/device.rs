@@ -281,9 +281,10 @@ impl Dispatcher {
             SeqCheck::Seen => {
                 self.stats.duplicates += 1;
                 // Resend the cached reply; a Move still running has none yet and will answer
-                // when it ends.
+                // when it ends. Behind a lone 0x00, as a host's retransmission is (PROTOCOL.md
+                // §5): the first copy may have lost its delimiter on the way.
                 if let Some(reply) = self.cache.iter().flatten().find(|r| r.seq == seq).cloned() {
-                    send(&reply, out);
+                    send_again(&reply, out);
                 }
                 return;
             }
@@ -390,6 +391,16 @@ impl Dispatcher {
         send(&reply, out);
         self.cache[self.cache_next] = Some(reply);
         self.cache_next = (self.cache_next + 1) % REPLY_CACHE;
+    }
+}
+
+/// [`send`], with a lone delimiter in front (one call of `out`).
+fn send_again(reply: &Reply, out: &mut impl FnMut(&[u8])) {
+    if let Ok(frame) = FrameBuf::new(reply) {
+        let bytes = frame.as_bytes();
+        let mut wire = [crate::frame::DELIMITER; crate::frame::MAX_FRAME + 1];
+        wire[1..=bytes.len()].copy_from_slice(bytes);
+        out(&wire[..=bytes.len()]);
     }
 }
 
