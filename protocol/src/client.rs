@@ -146,7 +146,6 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
         let seq = self.link.send(command).map_err(|LinkError::Busy| {
             ClientError::Io(std::io::Error::other("too many requests in flight"))
         })?;
-        let attempts_before = self.link.stats().retransmitted;
         loop {
             self.flush().await?;
             while let Some(ev) = self.link.poll_event() {
@@ -163,7 +162,9 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Client<T> {
                         return Ok(response);
                     }
                     LinkEvent::TimedOut { seq: s } if s == seq => {
-                        let attempts = 1 + self.link.stats().retransmitted - attempts_before;
+                        // A request times out only after every retry (counting the link's
+                        // retransmissions would count those of keep-alive pings too).
+                        let attempts = 1 + u32::from(self.link.config().max_retries);
                         return Err(ClientError::Timeout {
                             command: name,
                             attempts,
