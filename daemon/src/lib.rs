@@ -15,3 +15,4 @@ pub mod odometry;
 pub mod plot;
 pub mod resources;
 pub mod robot_spec;
+pub mod serve;

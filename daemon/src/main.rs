@@ -26,6 +26,8 @@ enum Command {
     Paper(cmd::paper::Args),
     /// List serial ports, Bluetooth rfcomm devices and USB NXT bricks, marking likely NXTs.
     Ports(cmd::ports::Args),
+    /// Run the daemon: robots, a local HTTP API and a live dashboard.
+    Serve(cmd::serve::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -37,6 +39,7 @@ fn main() -> std::process::ExitCode {
         Command::Batch(args) => cmd::batch::run(args),
         Command::Paper(args) => cmd::paper::run(args),
         Command::Ports(args) => cmd::ports::run(args),
+        Command::Serve(args) => cmd::serve::run(args),
     };
     match result {
         Ok(code) => code,

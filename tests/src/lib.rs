@@ -11,6 +11,8 @@ use std::process::{Child, Command, Stdio};
 
 pub use lad::robot_spec::{open_serial, Emulator, SimOptions};
 
+pub mod http;
+
 /// Path of a workspace binary (`lad`, `sim-device`, ...) in the target directory of this test.
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");

@@ -6,3 +6,4 @@ pub mod conformance;
 pub mod paper;
 pub mod ports;
 pub mod run;
+pub mod serve;

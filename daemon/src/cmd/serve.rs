@@ -1,0 +1,135 @@
+//! `lad serve`: the daemon. Robots from `--config` or the API, runs on request through the
+//! same live loop as `lad run`, a JSON API with a Server-Sent Events stream per run, and the
+//! dashboard, all on one local HTTP listener. See `API.md`.
+//!
+//! The first line on stdout is `listening on http://ADDR`, so that a supervisor or a test that
+//! asked for port 0 learns the real port. SIGINT/SIGTERM stop every robot's motors and complete
+//! every run's files before the process exits.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::{bail, Context};
+use lad::serve::config::Config;
+use lad::serve::{api, Daemon, Settings};
+
+/// The default listener: loopback only.
+pub const DEFAULT_LISTEN: &str = "127.0.0.1:7878";
+
+/// Arguments of `lad serve`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Robots (and optionally `listen` and `data`) from a TOML file: `[[robot]] name = "r1"
+    /// robot = "sim"`.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Address to listen on. Anything but loopback needs --token.
+    #[arg(long, value_name = "ADDR")]
+    pub listen: Option<SocketAddr>,
+    /// Require this token on every request (`Authorization: Bearer TOKEN`). Also read from the
+    /// LAD_TOKEN environment variable, which keeps it out of `ps`.
+    #[arg(long)]
+    pub token: Option<String>,
+    /// Where run folders go (one per run, exactly as `lad run --out` writes them).
+    #[arg(long, value_name = "DIR")]
+    pub data: Option<PathBuf>,
+    /// More log output (-v debug, -vv trace); RUST_LOG overrides.
+    #[arg(long, short, action = clap::ArgAction::Count)]
+    pub verbose: u8,
+}
+
+fn init_logging(verbose: u8) {
+    let default = match verbose {
+        0 => "info",
+        1 => "debug",
+        _ => "trace",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    // Logs go to stderr: stdout's first line is the address, for whoever started us.
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .try_init();
+}
+
+/// Run the daemon until SIGINT or SIGTERM.
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let config = match &args.config {
+        Some(p) => Config::load(p)?,
+        None => Config::default(),
+    };
+    let listen = match args.listen.or(config.listen) {
+        Some(a) => a,
+        None => DEFAULT_LISTEN.parse().context("default listen address")?,
+    };
+    let token = args
+        .token
+        .clone()
+        .or_else(|| std::env::var("LAD_TOKEN").ok());
+    if token.as_deref().is_some_and(|t| t.trim().is_empty()) {
+        bail!("--token is empty: use a long random string (e.g. openssl rand -hex 16)");
+    }
+    if !listen.ip().is_loopback() && token.is_none() {
+        bail!("--listen {listen} is not a loopback address: pass --token TOKEN (clients send Authorization: Bearer TOKEN), or listen on 127.0.0.1");
+    }
+    let data = args
+        .data
+        .clone()
+        .or(config.data.clone())
+        .unwrap_or_else(|| PathBuf::from("./lad-data"));
+    init_logging(args.verbose);
+    let daemon = Daemon::new(Settings { data: data.clone() })?;
+    for r in &config.robot {
+        daemon.add_robot(&r.name, &r.robot).with_context(|| {
+            format!(
+                "{}: robot '{}'",
+                args.config
+                    .as_deref()
+                    .unwrap_or_else(|| "config".as_ref())
+                    .display(),
+                r.name
+            )
+        })?;
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    let served = rt.block_on(async {
+        use std::io::Write;
+        use tokio::signal::unix::{signal, SignalKind};
+        let mut sigint = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
+        let mut sigterm =
+            signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
+        let listener = tokio::net::TcpListener::bind(listen)
+            .await
+            .with_context(|| format!("cannot listen on {listen}: is another lad serve running there? choose another --listen"))?;
+        let addr = listener.local_addr().context("reading the listening address")?;
+        println!("listening on http://{addr}");
+        let _ = std::io::stdout().flush();
+        tracing::info!(%addr, data = %data.display(), auth = token.is_some(), "lad serve ready");
+        let app = api::router(daemon.clone(), token, addr);
+        tokio::select! {
+            r = axum::serve(listener, app) => r.context("the HTTP server stopped")?,
+            _ = sigint.recv() => tracing::info!("SIGINT: stopping every run"),
+            _ = sigterm.recv() => tracing::info!("SIGTERM: stopping every run"),
+        }
+        Ok::<_, anyhow::Error>(())
+    });
+    // Whatever ended the server, the robots stop and the files are completed.
+    let left = daemon.shutdown(Duration::from_secs(10));
+    drop(rt);
+    served?;
+    if left > 0 {
+        bail!("{left} runs did not stop within 10 s: their trajectory.jsonl is valid up to the last step");
+    }
+    eprintln!(
+        "lad serve: stopped; motors stopped and every run's files in {} are complete",
+        data.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,604 @@
+//! The HTTP API and the dashboard (see `API.md` at the repository root).
+//!
+//! Every error is JSON, `{"error": "...", "field": "..."}`, with a 4xx status naming the field
+//! at fault. Bodies are parsed by hand from a `serde_json::Value` rather than by a derive, so
+//! that each message can name its field and say what to send instead.
+
+use std::convert::Infallible;
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use axum::body::Bytes;
+use axum::extract::{Path, Request, State};
+use axum::http::{header, HeaderMap, HeaderValue, Method, StatusCode};
+use axum::middleware::{self, Next};
+use axum::response::sse::{self, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use futures::{Stream, StreamExt};
+use serde::Serialize;
+use serde_json::{json, Value};
+
+use super::{Daemon, RunRequest, RunView, ServeError, RUN_FILES};
+use crate::experiment::Experiment;
+
+const INDEX_HTML: &str = include_str!("dashboard/index.html");
+const APP_JS: &str = include_str!("dashboard/app.js");
+const APP_CSS: &str = include_str!("dashboard/app.css");
+
+/// The most episodes one request may ask for.
+pub const MAX_EPISODES: u64 = 1000;
+/// The fastest emulator time scale a request may ask for (0, fast mode, is always allowed).
+pub const MAX_TIME_SCALE: f64 = 1000.0;
+
+/// A 4xx/5xx answer with a JSON body naming the field.
+#[derive(Debug)]
+pub struct ApiError {
+    status: StatusCode,
+    field: String,
+    message: String,
+}
+
+impl ApiError {
+    fn new(status: StatusCode, field: &str, message: impl Into<String>) -> ApiError {
+        ApiError {
+            status,
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    fn bad(field: &str, message: impl Into<String>) -> ApiError {
+        ApiError::new(StatusCode::BAD_REQUEST, field, message)
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        (
+            self.status,
+            Json(json!({ "error": format!("{}: {}", self.field, self.message), "field": self.field })),
+        )
+            .into_response()
+    }
+}
+
+impl From<ServeError> for ApiError {
+    fn from(e: ServeError) -> ApiError {
+        match e {
+            ServeError::Invalid { field, message } => {
+                ApiError::new(StatusCode::BAD_REQUEST, &field, message)
+            }
+            ServeError::NotFound { field, message } => {
+                ApiError::new(StatusCode::NOT_FOUND, &field, message)
+            }
+            ServeError::Conflict { field, message } => {
+                ApiError::new(StatusCode::CONFLICT, &field, message)
+            }
+            other => ApiError::new(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                "server",
+                other.to_string(),
+            ),
+        }
+    }
+}
+
+/// What the middleware checks.
+#[derive(Debug, Clone)]
+struct Guard {
+    token: Option<Arc<str>>,
+}
+
+#[derive(Clone)]
+struct AppState {
+    daemon: Arc<Daemon>,
+}
+
+/// The router: the API, the dashboard and the access checks, for a daemon listening on
+/// `addr`. With a `token`, every request must carry it (`Authorization: Bearer TOKEN`, or
+/// `?token=TOKEN` for the browser's `EventSource` and links, which cannot set headers).
+/// Without one (loopback only), requests must name a loopback host, which defeats DNS
+/// rebinding; and a state-changing request from a page of another origin is refused.
+pub fn router(daemon: Arc<Daemon>, token: Option<String>, _addr: SocketAddr) -> Router {
+    let guard = Guard {
+        token: token.map(Arc::from),
+    };
+    Router::new()
+        .route("/", get(index))
+        .route("/app.js", get(app_js))
+        .route("/app.css", get(app_css))
+        .route("/api/robots", get(list_robots).post(add_robot))
+        .route("/api/runs", get(list_runs).post(start_run))
+        .route("/api/runs/{id}", get(get_run))
+        .route("/api/runs/{id}/stop", post(stop_run))
+        .route("/api/runs/{id}/events", get(events))
+        .route("/api/runs/{id}/files/{name}", get(file))
+        .route("/api/stop", post(stop_all))
+        .fallback(not_found)
+        .with_state(AppState { daemon })
+        .layer(middleware::from_fn_with_state(guard, check))
+}
+
+/// Constant-time comparison, so response timing does not leak the token byte by byte.
+fn same(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+fn query_token(uri: &axum::http::Uri) -> Option<&str> {
+    uri.query()?
+        .split('&')
+        .find_map(|kv| kv.strip_prefix("token="))
+}
+
+fn is_loopback_host(host: &str) -> bool {
+    // Strip the port: "[::1]:7878", "127.0.0.1:7878", "localhost:7878".
+    let name = if let Some(rest) = host.strip_prefix('[') {
+        rest.split(']').next().unwrap_or("")
+    } else {
+        host.rsplit_once(':').map_or(host, |(h, _)| h)
+    };
+    name.eq_ignore_ascii_case("localhost")
+        || name
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
+
+async fn check(State(guard): State<Guard>, req: Request, next: Next) -> Response {
+    let headers = req.headers();
+    let host = headers
+        .get(header::HOST)
+        .and_then(|h| h.to_str().ok())
+        .unwrap_or("")
+        .to_string();
+    match &guard.token {
+        Some(token) => {
+            let bearer = headers
+                .get(header::AUTHORIZATION)
+                .and_then(|h| h.to_str().ok())
+                .and_then(|h| h.strip_prefix("Bearer "));
+            let given = bearer.or_else(|| query_token(req.uri()));
+            if !given.is_some_and(|g| same(g.as_bytes(), token.as_bytes())) {
+                return ApiError::new(
+                    StatusCode::UNAUTHORIZED,
+                    "authorization",
+                    "missing or wrong token: send Authorization: Bearer TOKEN (or ?token=TOKEN in the page's address)",
+                )
+                .into_response();
+            }
+        }
+        None => {
+            if !is_loopback_host(&host) {
+                return ApiError::new(
+                    StatusCode::FORBIDDEN,
+                    "host",
+                    format!("'{host}' is not a loopback name: open the dashboard as http://127.0.0.1:PORT (other names are refused against DNS rebinding)"),
+                )
+                .into_response();
+            }
+        }
+    }
+    if req.method() != Method::GET && req.method() != Method::HEAD {
+        if let Some(origin) = headers.get(header::ORIGIN).and_then(|o| o.to_str().ok()) {
+            let ok = origin
+                .split_once("://")
+                .is_some_and(|(_, rest)| rest.eq_ignore_ascii_case(&host));
+            if !ok {
+                return ApiError::new(
+                    StatusCode::FORBIDDEN,
+                    "origin",
+                    format!("requests from pages of {origin} are refused: use the dashboard this daemon serves"),
+                )
+                .into_response();
+            }
+        }
+    }
+    next.run(req).await
+}
+
+fn asset(kind: &'static str, body: &'static str) -> Response {
+    (
+        [
+            (header::CONTENT_TYPE, kind),
+            (header::CACHE_CONTROL, "no-cache"),
+        ],
+        body,
+    )
+        .into_response()
+}
+
+async fn index() -> Response {
+    asset("text/html; charset=utf-8", INDEX_HTML)
+}
+
+async fn app_js() -> Response {
+    asset("text/javascript; charset=utf-8", APP_JS)
+}
+
+async fn app_css() -> Response {
+    asset("text/css; charset=utf-8", APP_CSS)
+}
+
+async fn not_found() -> ApiError {
+    ApiError::new(
+        StatusCode::NOT_FOUND,
+        "path",
+        "no such endpoint: see API.md (GET /api/robots, /api/runs, ...)",
+    )
+}
+
+/// Parse a JSON object body, refusing keys outside `allowed`.
+fn object(body: &Bytes, allowed: &[&str]) -> Result<serde_json::Map<String, Value>, ApiError> {
+    if body.is_empty() {
+        return Err(ApiError::bad(
+            "body",
+            "empty: send a JSON object (Content-Type: application/json)",
+        ));
+    }
+    let v: Value = serde_json::from_slice(body)
+        .map_err(|e| ApiError::bad("body", format!("not JSON ({e}): send a JSON object")))?;
+    let Value::Object(map) = v else {
+        return Err(ApiError::bad(
+            "body",
+            "not a JSON object: send {\"field\": value, ...}",
+        ));
+    };
+    if let Some(k) = map.keys().find(|k| !allowed.contains(&k.as_str())) {
+        return Err(ApiError::bad(
+            k,
+            format!("unknown field: use {}", allowed.join(", ")),
+        ));
+    }
+    Ok(map)
+}
+
+fn json_body(headers: &HeaderMap) -> Result<(), ApiError> {
+    let ok = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|h| h.to_str().ok())
+        .is_some_and(|t| t.starts_with("application/json"));
+    if ok {
+        Ok(())
+    } else {
+        // Also what keeps a cross-site form from posting: it cannot send this type.
+        Err(ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "content-type",
+            "send Content-Type: application/json",
+        ))
+    }
+}
+
+fn string<'a>(
+    map: &'a serde_json::Map<String, Value>,
+    field: &str,
+    hint: &str,
+) -> Result<&'a str, ApiError> {
+    match map.get(field) {
+        Some(Value::String(s)) => Ok(s),
+        None | Some(Value::Null) => Err(ApiError::bad(field, format!("missing: {hint}"))),
+        Some(_) => Err(ApiError::bad(field, format!("not a string: {hint}"))),
+    }
+}
+
+fn whole(
+    map: &serde_json::Map<String, Value>,
+    field: &str,
+    range: std::ops::RangeInclusive<u64>,
+) -> Result<Option<u64>, ApiError> {
+    match map.get(field) {
+        None | Some(Value::Null) => Ok(None),
+        Some(v) => match v.as_u64() {
+            Some(n) if range.contains(&n) => Ok(Some(n)),
+            _ => Err(ApiError::bad(
+                field,
+                format!(
+                    "{v} is invalid: use a whole number from {} to {}",
+                    range.start(),
+                    range.end()
+                ),
+            )),
+        },
+    }
+}
+
+/// The `experiment` field: a preset number, or inline experiment TOML.
+fn experiment(v: Option<&Value>) -> Result<Experiment, ApiError> {
+    let preset = |n: u64| {
+        u8::try_from(n)
+            .ok()
+            .and_then(|n| Experiment::preset(n).ok())
+            .ok_or_else(|| {
+                ApiError::bad(
+                    "experiment",
+                    format!("there is no preset {n}: use 1–5 or inline experiment TOML"),
+                )
+            })
+    };
+    match v {
+        None | Some(Value::Null) => preset(1),
+        Some(Value::Number(n)) => match n.as_u64() {
+            Some(n) => preset(n),
+            None => Err(ApiError::bad(
+                "experiment",
+                format!("{n} is not a preset: use 1–5"),
+            )),
+        },
+        Some(Value::String(s)) if !s.is_empty() && s.chars().all(|c| c.is_ascii_digit()) => {
+            preset(s.parse().unwrap_or(0))
+        }
+        Some(Value::String(text)) => {
+            let exp = Experiment::parse(text).map_err(|e| {
+                // Parse errors carry an empty path: "…:3: message" reads as "line 3".
+                let msg = e.to_string();
+                let msg = msg
+                    .strip_prefix(':')
+                    .map_or(msg.clone(), |m| format!("line {m}"));
+                ApiError::bad("experiment", msg)
+            })?;
+            if exp.world.is_some() {
+                // Nothing a client sends becomes a file path.
+                return Err(ApiError::bad(
+                    "experiment.world",
+                    "an inline experiment cannot name a file: give the robot its world instead (robot = \"sim:WORLD.toml\" in the config)",
+                ));
+            }
+            Ok(exp)
+        }
+        Some(other) => Err(ApiError::bad(
+            "experiment",
+            format!("{other} is invalid: use a preset number 1–5 or experiment TOML text"),
+        )),
+    }
+}
+
+async fn list_robots(State(s): State<AppState>) -> Response {
+    Json(s.daemon.robots()).into_response()
+}
+
+async fn add_robot(
+    State(s): State<AppState>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    json_body(&headers)?;
+    let map = object(&body, &["name", "robot"])?;
+    let name = string(&map, "name", "give the robot a name, e.g. \"r1\"")?;
+    let robot = string(
+        &map,
+        "robot",
+        "use a --robot value such as \"sim\" or \"serial:/dev/ttyACM0\"",
+    )?;
+    let view = s.daemon.add_robot(name, robot)?;
+    Ok((StatusCode::CREATED, Json(view)).into_response())
+}
+
+async fn start_run(
+    State(s): State<AppState>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    json_body(&headers)?;
+    let map = object(
+        &body,
+        &[
+            "robot",
+            "experiment",
+            "seed",
+            "episodes",
+            "time_scale",
+            "watchdog_ms",
+        ],
+    )?;
+    let robot = string(&map, "robot", "name a robot from GET /api/robots")?;
+    let experiment = experiment(map.get("experiment"))?;
+    let seed = whole(&map, "seed", 0..=u64::MAX)?;
+    let episodes = whole(&map, "episodes", 1..=MAX_EPISODES)?.unwrap_or(1) as u32;
+    let watchdog_ms = whole(&map, "watchdog_ms", 1..=u64::from(u16::MAX))?.unwrap_or(500) as u16;
+    let time_scale = match map.get("time_scale") {
+        None | Some(Value::Null) => 1.0,
+        Some(v) => match v.as_f64() {
+            Some(t) if (0.0..=MAX_TIME_SCALE).contains(&t) => t,
+            _ => {
+                return Err(ApiError::bad(
+                    "time_scale",
+                    format!("{v} is invalid: use 1 for real time, 0 for fast mode, or up to {MAX_TIME_SCALE} times real time"),
+                ))
+            }
+        },
+    };
+    let view = s.daemon.start_run(RunRequest {
+        robot: robot.to_string(),
+        experiment,
+        seed,
+        episodes,
+        time_scale,
+        watchdog_ms,
+    })?;
+    Ok((StatusCode::CREATED, Json(view)).into_response())
+}
+
+async fn list_runs(State(s): State<AppState>) -> Response {
+    Json(s.daemon.runs()).into_response()
+}
+
+fn no_run(id: &str) -> ApiError {
+    ApiError::new(
+        StatusCode::NOT_FOUND,
+        "id",
+        format!(
+            "there is no run '{}': list them with GET /api/runs",
+            id.chars().take(40).collect::<String>()
+        ),
+    )
+}
+
+#[derive(Serialize)]
+struct RunWithPath {
+    #[serde(flatten)]
+    view: RunView,
+    /// The current (or last) episode's odometry path, [x, y] per step.
+    path: Vec<[f64; 2]>,
+}
+
+async fn get_run(State(s): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+    let run = s.daemon.run(&id).ok_or_else(|| no_run(&id))?;
+    Ok(Json(RunWithPath {
+        view: run.view(),
+        path: run.path(),
+    })
+    .into_response())
+}
+
+async fn stop_run(State(s): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+    let view = s.daemon.stop_run(&id).ok_or_else(|| no_run(&id))?;
+    Ok((StatusCode::ACCEPTED, Json(view)).into_response())
+}
+
+async fn stop_all(State(s): State<AppState>) -> Response {
+    Json(json!({ "stopped": s.daemon.stop_all() })).into_response()
+}
+
+fn sse_event(name: &str, data: &str) -> Result<sse::Event, Infallible> {
+    Ok(sse::Event::default().event(name).data(data))
+}
+
+async fn events(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Sse<impl Stream<Item = Result<sse::Event, Infallible>>>, ApiError> {
+    let run = s.daemon.run(&id).ok_or_else(|| no_run(&id))?;
+    let (view, path, rx) = run.subscribe();
+    let over = view.status.is_over();
+    let mut first = vec![sse_event(
+        "snapshot",
+        &serde_json::to_string(&RunWithPath {
+            view: view.clone(),
+            path,
+        })
+        .unwrap_or_default(),
+    )];
+    if over {
+        first.push(sse_event(
+            "end",
+            &serde_json::to_string(&view).unwrap_or_default(),
+        ));
+    }
+    let rest = futures::stream::unfold((rx, over), |(mut rx, done)| async move {
+        if done {
+            return None;
+        }
+        loop {
+            match rx.recv().await {
+                Ok(ev) => {
+                    let end = ev.name == "end";
+                    return Some((sse_event(ev.name, &ev.data), (rx, end)));
+                }
+                Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
+                    // A client too slow for the step rate: tell it, and go on from here.
+                    return Some((sse_event("lagged", &n.to_string()), (rx, false)));
+                }
+                Err(tokio::sync::broadcast::error::RecvError::Closed) => return None,
+            }
+        }
+    });
+    Ok(Sse::new(futures::stream::iter(first).chain(rest)).keep_alive(KeepAlive::default()))
+}
+
+async fn file(
+    State(s): State<AppState>,
+    Path((id, name)): Path<(String, String)>,
+) -> Result<Response, ApiError> {
+    let run = s.daemon.run(&id).ok_or_else(|| no_run(&id))?;
+    // Only names from a fixed list, joined to a folder the daemon made: never a client path.
+    let Some(name) = RUN_FILES.iter().find(|f| **f == name) else {
+        return Err(ApiError::new(
+            StatusCode::NOT_FOUND,
+            "name",
+            format!("use one of {}", RUN_FILES.join(", ")),
+        ));
+    };
+    let bytes = tokio::fs::read(run.dir().join(name)).await.map_err(|_| {
+        ApiError::new(
+            StatusCode::NOT_FOUND,
+            "name",
+            format!("run {id} has no {name} (yet)"),
+        )
+    })?;
+    let kind = if name.ends_with(".svg") {
+        "image/svg+xml"
+    } else if name.ends_with(".jsonl") {
+        "application/x-ndjson"
+    } else {
+        "application/json"
+    };
+    let mut resp = bytes.into_response();
+    let h = resp.headers_mut();
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static(kind));
+    // The pictures are ours, but an SVG is a document: let it run nothing.
+    h.insert(
+        header::CONTENT_SECURITY_POLICY,
+        HeaderValue::from_static("default-src 'none'; style-src 'unsafe-inline'"),
+    );
+    h.insert(
+        header::X_CONTENT_TYPE_OPTIONS,
+        HeaderValue::from_static("nosniff"),
+    );
+    Ok(resp)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn loopback_hosts() {
+        for h in [
+            "127.0.0.1:7878",
+            "localhost:1",
+            "[::1]:7878",
+            "127.1.2.3",
+            "LOCALHOST",
+        ] {
+            assert!(is_loopback_host(h), "{h}");
+        }
+        for h in [
+            "",
+            "evil.example:7878",
+            "10.0.0.1:7878",
+            "[::2]:1",
+            "0.0.0.0",
+        ] {
+            assert!(!is_loopback_host(h), "{h}");
+        }
+    }
+
+    #[test]
+    fn tokens_compare_exactly() {
+        assert!(same(b"abc", b"abc"));
+        assert!(!same(b"abc", b"abd"));
+        assert!(!same(b"abc", b"abcd"));
+    }
+
+    #[test]
+    fn experiments_from_json() {
+        assert_eq!(experiment(None).unwrap().base, 1);
+        assert_eq!(experiment(Some(&json!(4))).unwrap().base, 4);
+        assert_eq!(experiment(Some(&json!("3"))).unwrap().base, 3);
+        for bad in [
+            json!(9),
+            json!(-1),
+            json!(1.5),
+            json!([1]),
+            json!("base = 7"),
+        ] {
+            let e = experiment(Some(&bad)).unwrap_err();
+            assert_eq!(e.field, "experiment", "{bad}: {e:?}");
+        }
+        let e = experiment(Some(&json!("world = \"/etc/passwd\""))).unwrap_err();
+        assert_eq!(e.field, "experiment.world");
+        let e = experiment(Some(&json!("[scheme]\nkind = \"p\"\na = 1.5\nb = 0.1\n"))).unwrap_err();
+        assert!(e.message.contains("scheme.a"), "{e:?}");
+    }
+}

@@ -1,0 +1,119 @@
+//! The `lad serve --config FILE` format:
+//!
+//! ```toml
+//! listen = "127.0.0.1:7878"   # optional; --listen wins
+//! data = "./lad-data"         # optional; --data wins
+//!
+//! [[robot]]
+//! name = "r1"
+//! robot = "sim"               # any --robot value lad run takes
+//! ```
+//!
+//! No token here on purpose: a secret belongs in `--token` or the `LAD_TOKEN` environment
+//! variable (a unit file's `EnvironmentFile=`), not in a file that gets copied around.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use thiserror::Error;
+
+/// A config file, parsed.
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Address to listen on.
+    pub listen: Option<SocketAddr>,
+    /// Data directory.
+    pub data: Option<PathBuf>,
+    /// Robots to add at start.
+    #[serde(default)]
+    pub robot: Vec<RobotEntry>,
+}
+
+/// One `[[robot]]` table.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RobotEntry {
+    /// Its name in the API and dashboard.
+    pub name: String,
+    /// The `--robot` value.
+    pub robot: String,
+}
+
+/// A config file that cannot be used; one line naming the file, line and fix.
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    /// Unreadable.
+    #[error("cannot read config file {path}: {error}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        error: std::io::Error,
+    },
+    /// Not valid TOML, or a wrong key or type.
+    #[error("{path}:{line}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// The parser's message on one line.
+        message: String,
+    },
+}
+
+impl Config {
+    /// Read and parse a config file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Io {
+            path: path.to_path_buf(),
+            error,
+        })?;
+        Config::parse(&text).map_err(|(line, message)| ConfigError::Parse {
+            path: path.to_path_buf(),
+            line,
+            message,
+        })
+    }
+
+    /// Parse config text; the error is (line, one-line message).
+    pub fn parse(text: &str) -> Result<Config, (usize, String)> {
+        toml::from_str(text).map_err(|e| {
+            let line = e.span().map_or(1, |s| {
+                text.get(..s.start)
+                    .map_or(1, |before| before.matches('\n').count() + 1)
+            });
+            let mut message = e.message().replace('\n', " ").trim().to_string();
+            if message.contains("unknown field") {
+                message.push_str(" (a robot is [[robot]] with name and robot)");
+            }
+            (line, message)
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_robots() {
+        let c = Config::parse(
+            "listen = \"127.0.0.1:9000\"\n[[robot]]\nname = \"r1\"\nrobot = \"sim\"\n[[robot]]\nname = \"r2\"\nrobot = \"serial:/dev/ttyACM0\"\n",
+        )
+        .unwrap();
+        assert_eq!(c.robot.len(), 2);
+        assert_eq!(c.listen, Some("127.0.0.1:9000".parse().unwrap()));
+    }
+
+    #[test]
+    fn errors_name_the_line() {
+        let (line, m) = Config::parse("[[robot]]\nname = \"r1\"\nrobott = \"sim\"\n").unwrap_err();
+        assert_eq!(line, 3, "{m}");
+        assert!(m.contains("robott"), "{m}");
+        let (_, m) = Config::parse("listen = \"everywhere\"\n").unwrap_err();
+        assert!(!m.contains('\n'), "{m}");
+    }
+}
