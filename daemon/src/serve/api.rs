@@ -489,18 +489,16 @@ async fn events(
         if done {
             return None;
         }
-        loop {
-            match rx.recv().await {
-                Ok(ev) => {
-                    let end = ev.name == "end";
-                    return Some((sse_event(ev.name, &ev.data), (rx, end)));
-                }
-                Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
-                    // A client too slow for the step rate: tell it, and go on from here.
-                    return Some((sse_event("lagged", &n.to_string()), (rx, false)));
-                }
-                Err(tokio::sync::broadcast::error::RecvError::Closed) => return None,
+        match rx.recv().await {
+            Ok(ev) => {
+                let end = ev.name == "end";
+                Some((sse_event(ev.name, &ev.data), (rx, end)))
             }
+            // A client too slow for the step rate: tell it, and go on from here.
+            Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
+                Some((sse_event("lagged", &n.to_string()), (rx, false)))
+            }
+            Err(tokio::sync::broadcast::error::RecvError::Closed) => None,
         }
     });
     Ok(Sse::new(futures::stream::iter(first).chain(rest)).keep_alive(KeepAlive::default()))
