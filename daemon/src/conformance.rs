@@ -105,6 +105,17 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Probe<T> {
         self.retransmit.is_some()
     }
 
+    /// The watchdog period the checks arm between the ones about the watchdog, ms. The probe
+    /// sends no keep-alives, so over a faulty link a run of lost frames must not trip it: 5 s
+    /// there, 1 s otherwise.
+    pub fn armed_ms(&self) -> u16 {
+        if self.retransmits() {
+            5000
+        } else {
+            1000
+        }
+    }
+
     /// The next sequence number to use.
     pub fn next_seq(&mut self) -> u8 {
         self.seq = self.seq.wrapping_add(1);
@@ -374,7 +385,11 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(
             probe.call(Command::ArmWatchdog { period_ms: 0 }).await,
             ErrorCode::BadArgument,
         );
-        let b = probe.call(Command::ArmWatchdog { period_ms: 1000 }).await;
+        let b = probe
+            .call(Command::ArmWatchdog {
+                period_ms: probe.armed_ms(),
+            })
+            .await;
         let c = expect_error(
             probe
                 .call(Command::Move {
@@ -543,6 +558,11 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(
         .unwrap_or_default();
         if bytes.len() > 4 {
             bytes[3] ^= 0x04; // one bit error inside a tick count
+            if probe.retransmits() {
+                // A second bit in the same byte: a faulty link flipping one of them back still
+                // leaves a damaged frame (CRC-16 catches every 1- and 3-bit error).
+                bytes[3] ^= 0x40;
+            }
         }
         let _ = probe.write(&bytes).await;
         let silent = probe.expect_no_reply(seq, SILENCE).await;
@@ -645,7 +665,13 @@ pub async fn run_all<T: AsyncRead + AsyncWrite + Unpin>(
                 .await,
             ErrorCode::NotArmed,
         );
-        let rearmed = report(probe.call(Command::ArmWatchdog { period_ms: 1000 }).await);
+        let rearmed = report(
+            probe
+                .call(Command::ArmWatchdog {
+                    period_ms: probe.armed_ms(),
+                })
+                .await,
+        );
         let moves = report(
             probe
                 .call(Command::Move {
@@ -857,10 +883,18 @@ async fn fault_checks<T: AsyncRead + AsyncWrite + Unpin>(
         })
         .map(|f| f.as_bytes().to_vec())
         .unwrap_or_default();
-        // One bit, somewhere between the COBS code byte and the delimiter.
-        let at = 1 + (i as usize * 5) % bytes.len().saturating_sub(2).max(1);
-        if let Some(b) = bytes.get_mut(at) {
-            *b ^= 1 << (i % 8);
+        // Damage no single fault of the link can undo (it might flip a lone flipped bit back):
+        // two bits of one payload byte (the link can only make that a 1- or 3-bit error, all of
+        // which CRC-16 catches), or a lost byte (the link can only lose more).
+        let at = 2 + (i as usize % 3);
+        if i % 2 == 0 {
+            if let Some(b) = bytes.get_mut(at) {
+                let two = (1u8 << (i % 8)) | (1u8 << ((i + 3) % 8));
+                // Never into a 0x00, which would split the frame rather than damage it.
+                *b ^= if *b ^ two == 0 { 0x81 } else { two };
+            }
+        } else if at < bytes.len() {
+            bytes.remove(at);
         }
         let _ = probe.write(&bytes).await;
         if let Err(e) = probe.expect_no_reply(seq, Duration::from_millis(50)).await {
@@ -870,9 +904,10 @@ async fn fault_checks<T: AsyncRead + AsyncWrite + Unpin>(
     }
     let after = report(probe.call(Command::GetReport).await);
     let outcome = match (before, silent, after) {
-        (Ok(b), Ok(()), Ok(a)) if a.left == b.left && a.right == b.right => {
-            Ok(format!("{} damaged Moves: no reply, no motion", MOVES / 2))
-        }
+        (Ok(b), Ok(()), Ok(a)) if a.left == b.left && a.right == b.right => Ok(format!(
+            "{} damaged Moves (2 bits flipped or a byte lost): no reply, no motion",
+            MOVES / 2
+        )),
         (b, s, a) => Err(format!("before {b:?}, silence {s:?}, after {a:?}")),
     };
     results.push(CheckResult {
