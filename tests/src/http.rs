@@ -138,6 +138,14 @@ impl Client {
             while let Some(c) = read_chunk(&mut r) {
                 body.extend(c);
             }
+        } else if let Some(n) = headers
+            .iter()
+            .find(|(n, _)| n == "content-length")
+            .and_then(|(_, v)| v.parse::<usize>().ok())
+        {
+            // Some servers (Chromium's DevTools) keep the connection open despite `close`.
+            body.resize(n, 0);
+            r.read_exact(&mut body).expect("read body");
         } else {
             r.read_to_end(&mut body).expect("read body");
         }

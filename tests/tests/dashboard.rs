@@ -1,0 +1,258 @@
+//! The dashboard end to end in headless Chromium (Debian's `chromium`, which `.ci/run`
+//! installs), driven over its DevTools protocol: open the page `lad serve` serves, start a run
+//! on an emulated robot with the page's own button, watch the step counter, the trajectory and
+//! the probability bars update, take a screenshot, and stop the run with the page's button.
+//!
+//! Skipped, with a message saying so, only when no `chromium` is installed. Set
+//! `LAD_UPDATE_SCREENSHOT=1` to also write the screenshot to `docs/dashboard.png`.
+
+use std::io::{BufRead, BufReader};
+use std::net::TcpStream;
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use lad_tests::http::{poll, Client, Serve};
+use lad_tests::*;
+use serde_json::{json, Value};
+use tungstenite::{Message, WebSocket};
+
+const LIMIT: Duration = Duration::from_secs(60);
+
+fn chromium() -> Option<&'static str> {
+    ["chromium", "chromium-browser"].into_iter().find(|b| {
+        Command::new(b)
+            .arg("--version")
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    })
+}
+
+/// A headless Chromium, killed when dropped.
+struct Browser {
+    child: Child,
+    ws: WebSocket<TcpStream>,
+    next_id: u64,
+}
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Browser {
+    fn launch(exe: &str) -> Browser {
+        let profile = temp_dir("dashboard-chromium-profile");
+        let mut child = Command::new(exe)
+            .args([
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--no-first-run",
+                "--window-size=1400,1000",
+                "--remote-debugging-port=0",
+            ])
+            .arg(format!("--user-data-dir={}", profile.display()))
+            .arg("about:blank")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("chromium starts");
+        // Chromium announces its DevTools endpoint on stderr. A thread keeps draining stderr
+        // so the browser never blocks on a full pipe.
+        let stderr = child.stderr.take().expect("stderr");
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                if let Some(url) = line.split("DevTools listening on ").nth(1) {
+                    let _ = tx.send(url.trim().to_string());
+                }
+            }
+        });
+        let browser_url = rx
+            .recv_timeout(LIMIT)
+            .expect("chromium printed its DevTools address");
+        // ws://127.0.0.1:PORT/devtools/browser/ID → the page's own endpoint, from /json/list.
+        let hostport = browser_url
+            .strip_prefix("ws://")
+            .and_then(|r| r.split('/').next())
+            .expect("ws address")
+            .to_string();
+        let http = Client::new(hostport.parse().expect("DevTools address"));
+        let page_url = poll("a page target", LIMIT, || {
+            let list = http.get("/json/list").json();
+            list.as_array()?
+                .iter()
+                .find(|t| t["type"] == "page")
+                .and_then(|t| t["webSocketDebuggerUrl"].as_str())
+                .map(str::to_string)
+        });
+        let stream = TcpStream::connect(&hostport).expect("connect to DevTools");
+        stream.set_read_timeout(Some(LIMIT)).expect("timeout");
+        let (ws, _) = tungstenite::client(page_url.as_str(), stream).expect("DevTools handshake");
+        Browser {
+            child,
+            ws,
+            next_id: 0,
+        }
+    }
+
+    /// Send one DevTools command and wait for its answer (events in between are skipped).
+    fn call(&mut self, method: &str, params: Value) -> Value {
+        self.next_id += 1;
+        let id = self.next_id;
+        let msg = json!({"id": id, "method": method, "params": params}).to_string();
+        self.ws.send(Message::text(msg)).expect("send to DevTools");
+        loop {
+            let m = self.ws.read().expect("DevTools answer");
+            let Message::Text(text) = m else { continue };
+            let v: Value = serde_json::from_str(text.as_str()).expect("DevTools JSON");
+            if v["id"] == id {
+                assert!(v["error"].is_null(), "{method}: {v}");
+                return v["result"].clone();
+            }
+        }
+    }
+
+    /// Evaluate JavaScript in the page and return its value.
+    fn eval(&mut self, js: &str) -> Value {
+        let r = self.call(
+            "Runtime.evaluate",
+            json!({"expression": js, "returnByValue": true, "awaitPromise": true}),
+        );
+        assert!(r["exceptionDetails"].is_null(), "{js}: {r}");
+        r["result"]["value"].clone()
+    }
+}
+
+/// Standard base64 (what `Page.captureScreenshot` returns).
+fn base64(text: &str) -> Vec<u8> {
+    let val = |c: u8| match c {
+        b'A'..=b'Z' => Some(c - b'A'),
+        b'a'..=b'z' => Some(c - b'a' + 26),
+        b'0'..=b'9' => Some(c - b'0' + 52),
+        b'+' => Some(62),
+        b'/' => Some(63),
+        _ => None,
+    };
+    let mut out = Vec::with_capacity(text.len() * 3 / 4);
+    let (mut acc, mut bits) = (0u32, 0);
+    for v in text.bytes().filter_map(val) {
+        acc = (acc << 6) | u32::from(v);
+        bits += 6;
+        if bits >= 8 {
+            bits -= 8;
+            out.push((acc >> bits) as u8);
+        }
+    }
+    out
+}
+
+#[test]
+fn dashboard_starts_watches_and_stops_a_run_in_chromium() {
+    let Some(exe) = chromium() else {
+        eprintln!(
+            "SKIPPED dashboard test: chromium is not installed (apt-get install chromium; .ci/run installs it)"
+        );
+        return;
+    };
+    let dir = temp_dir("dashboard");
+    let cfg = dir.join("lad.toml");
+    std::fs::write(&cfg, "[[robot]]\nname = \"r1\"\nrobot = \"sim\"\n").unwrap();
+    let s = Serve::start(&dir.join("data"), &["--config", &cfg.to_string_lossy()]);
+    let mut b = Browser::launch(exe);
+    b.call("Page.enable", json!({}));
+    b.call(
+        "Page.navigate",
+        json!({"url": format!("http://{}/", s.addr)}),
+    );
+    let page = |b: &mut Browser, what: &str, js: &str| {
+        poll(what, LIMIT, || {
+            let v = b.eval(js);
+            (v != Value::Null && v != Value::Bool(false)).then_some(v)
+        })
+    };
+    page(
+        &mut b,
+        "the start button of r1",
+        r#"(() => { const b = document.querySelector('button.start[data-robot="r1"]'); return !!b && !b.disabled; })()"#,
+    );
+    // Experiment 4 (obstacles), seed 4: a long episode, at 10x real time.
+    b.eval(
+        r#"document.getElementById('opt-experiment').value = '4';
+           document.getElementById('opt-seed').value = '4';
+           document.getElementById('opt-speed').value = '10'; true"#,
+    );
+    b.eval(r#"document.querySelector('button.start[data-robot="r1"]').click(); true"#);
+
+    // The step counter counts, the trajectory grows, the bars leave the uniform 1/6.
+    let counter = "Number(document.getElementById('step-counter').textContent)";
+    let first = page(
+        &mut b,
+        "the step counter to pass 10",
+        &format!("{counter} >= 10 && {counter}"),
+    );
+    page(
+        &mut b,
+        "the step counter to move on",
+        &format!("{counter} > {first}"),
+    );
+    let path = page(
+        &mut b,
+        "the trajectory to be drawn",
+        "window.ladState.path.length >= 10 && window.ladState.field !== null && window.ladState.path.length",
+    );
+    assert!(path.as_u64().unwrap() >= 10);
+    let bars = b.eval("[...document.querySelectorAll('.bar')].map(b => Number(b.dataset.p))");
+    let p: Vec<f64> = bars
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(p.len(), 6, "{bars}");
+    assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-6, "{p:?}");
+    assert!(
+        p.iter().any(|x| (x - 1.0 / 6.0).abs() > 0.01),
+        "bars still uniform: {p:?}"
+    );
+    let obstacles = b.eval("window.ladState.field.obstacles.length");
+    assert_eq!(obstacles, json!(2), "experiment 4 has two obstacles");
+
+    // Let the path grow a little for the picture, then take it.
+    let update = std::env::var_os("LAD_UPDATE_SCREENSHOT").is_some();
+    let wanted = if update { 400 } else { 100 };
+    page(&mut b, "more steps", &format!("{counter} >= {wanted}"));
+    let shot = b.call("Page.captureScreenshot", json!({"format": "png"}));
+    let png = base64(shot["data"].as_str().expect("screenshot data"));
+    assert!(png.starts_with(b"\x89PNG"), "a PNG");
+    std::fs::write(dir.join("dashboard.png"), &png).unwrap();
+    if update {
+        let docs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs");
+        std::fs::write(docs.join("dashboard.png"), &png).unwrap();
+    }
+
+    // Stop with the page's button (it appears once the page sees the robot running).
+    page(
+        &mut b,
+        "the stop button",
+        "!!document.querySelector('button.stop[data-run]')",
+    );
+    b.eval("document.querySelector('button.stop[data-run]').click(); true");
+    page(
+        &mut b,
+        "the page to show the run stopped",
+        "window.ladState.status === 'stopped'",
+    );
+    let runs = s.client().get("/api/runs").json();
+    assert_eq!(runs[0]["status"], "stopped", "{runs}");
+    assert_eq!(runs[0]["results"]["interrupted"], true, "{runs}");
+}
