@@ -352,6 +352,40 @@ fn bad_requests_get_4xx_naming_the_field() {
     );
     // The daemon is still fine.
     assert_eq!(c.get("/api/robots").status, 200);
+
+    // A robot that is not there: offline, with the reason and the retry shown; a run on it
+    // fails with the same reason and its folder is still complete.
+    let r = c.post(
+        "/api/robots",
+        &json!({"name": "ghost", "robot": "serial:/dev/does-not-exist-lad"}),
+    );
+    assert_eq!(r.status, 201);
+    let ghost = poll("ghost offline", LIMIT, || {
+        let robots = c.get("/api/robots").json();
+        robots
+            .as_array()?
+            .iter()
+            .find(|r| r["name"] == "ghost" && r["state"] == "offline")
+            .cloned()
+    });
+    let e = ghost["error"].as_str().unwrap();
+    assert!(
+        e.contains("does not exist") && e.contains("retrying in"),
+        "{e}"
+    );
+    let id = c.post("/api/runs", &json!({"robot": "ghost"})).json()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let run = poll("the ghost run to fail", LIMIT, || {
+        let v = run_status(&s, &id);
+        (v["status"] == "failed").then_some(v)
+    });
+    assert!(
+        run["error"].as_str().unwrap().contains("does not exist"),
+        "{run}"
+    );
+    assert!(s.data.join(&id).join("summary.json").is_file());
 }
 
 #[test]

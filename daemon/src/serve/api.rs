@@ -126,10 +126,40 @@ fn same(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
-fn query_token(uri: &axum::http::Uri) -> Option<&str> {
-    uri.query()?
+fn query_token(uri: &axum::http::Uri) -> Option<String> {
+    let raw = uri
+        .query()?
         .split('&')
-        .find_map(|kv| kv.strip_prefix("token="))
+        .find_map(|kv| kv.strip_prefix("token="))?;
+    Some(percent_decode(raw))
+}
+
+/// `%XX` and `+` decoding of a query value (the page encodes the token with
+/// `encodeURIComponent`); malformed escapes are kept as they are.
+fn percent_decode(s: &str) -> String {
+    let b = s.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        let hex = |c: u8| (c as char).to_digit(16);
+        match b[i] {
+            b'%' => match (
+                b.get(i + 1).and_then(|c| hex(*c)),
+                b.get(i + 2).and_then(|c| hex(*c)),
+            ) {
+                (Some(h), Some(l)) => {
+                    out.push((h * 16 + l) as u8);
+                    i += 3;
+                    continue;
+                }
+                _ => out.push(b'%'),
+            },
+            b'+' => out.push(b' '),
+            c => out.push(c),
+        }
+        i += 1;
+    }
+    String::from_utf8_lossy(&out).into_owned()
 }
 
 fn is_loopback_host(host: &str) -> bool {
@@ -158,7 +188,9 @@ async fn check(State(guard): State<Guard>, req: Request, next: Next) -> Response
                 .get(header::AUTHORIZATION)
                 .and_then(|h| h.to_str().ok())
                 .and_then(|h| h.strip_prefix("Bearer "));
-            let given = bearer.or_else(|| query_token(req.uri()));
+            let given = bearer
+                .map(str::to_string)
+                .or_else(|| query_token(req.uri()));
             if !given.is_some_and(|g| same(g.as_bytes(), token.as_bytes())) {
                 return ApiError::new(
                     StatusCode::UNAUTHORIZED,
@@ -570,6 +602,14 @@ mod tests {
         ] {
             assert!(!is_loopback_host(h), "{h}");
         }
+    }
+
+    #[test]
+    fn query_tokens_are_decoded() {
+        assert_eq!(percent_decode("a%2Bb%3D%3d"), "a+b==");
+        assert_eq!(percent_decode("x+y"), "x y");
+        assert_eq!(percent_decode("bad%zz%"), "bad%zz%");
+        assert_eq!(percent_decode("%e2%9c%93"), "✓");
     }
 
     #[test]

@@ -15,7 +15,7 @@ pub mod config;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
@@ -326,6 +326,8 @@ pub struct Daemon {
     runs: Mutex<BTreeMap<String, Arc<Run>>>,
     threads: Mutex<Vec<std::thread::JoinHandle<()>>>,
     seq: AtomicU32,
+    /// Set by [`Daemon::shutdown`]: supervisors stop retrying.
+    closing: AtomicBool,
 }
 
 impl std::fmt::Debug for Daemon {
@@ -444,6 +446,7 @@ impl Daemon {
             runs: Mutex::new(runs),
             threads: Mutex::new(Vec::new()),
             seq: AtomicU32::new(0),
+            closing: AtomicBool::new(false),
         }))
     }
 
@@ -535,18 +538,52 @@ impl Daemon {
             );
         }
         tracing::info!(robot = name, spec = robot, "robot added");
+        self.supervise(name, spec, link)?;
+        Ok(view)
+    }
+
+    /// Probe a robot until it answers, with backoff (1 s, 2 s, 4 s … 60 s) while it does not,
+    /// showing the state and the last error; gives way as soon as a run takes the robot (the
+    /// run opens the link itself) and ends when the daemon shuts down.
+    fn supervise(
+        self: &Arc<Self>,
+        name: &str,
+        spec: RobotSpec,
+        link: Arc<Mutex<()>>,
+    ) -> Result<(), ServeError> {
         let daemon = self.clone();
         let name = name.to_string();
         let handle = std::thread::Builder::new()
             .name(format!("probe-{name}"))
-            .spawn(move || daemon.probe(&name, &spec, &link))
+            .spawn(move || {
+                let mut backoff = Duration::from_secs(1);
+                loop {
+                    let gave_way = |d: &Daemon| {
+                        d.closing.load(Ordering::Relaxed)
+                            || lock(&d.robots).get(&name).is_none_or(|r| {
+                                !matches!(r.view.state, RobotState::Probing | RobotState::Offline)
+                            })
+                    };
+                    if gave_way(&daemon) || daemon.probe(&name, &spec, &link, backoff) {
+                        return;
+                    }
+                    let until = std::time::Instant::now() + backoff;
+                    while std::time::Instant::now() < until {
+                        if gave_way(&daemon) {
+                            return;
+                        }
+                        std::thread::sleep(Duration::from_millis(50));
+                    }
+                    backoff = (backoff * 2).min(Duration::from_secs(60));
+                }
+            })
             .map_err(ServeError::Thread)?;
         lock(&self.threads).push(handle);
-        Ok(view)
+        Ok(())
     }
 
-    /// Open the link once, read the device description, close it.
-    fn probe(&self, name: &str, spec: &RobotSpec, link: &Mutex<()>) {
+    /// Open the link once, read the device description, close it; true when it answered.
+    fn probe(&self, name: &str, spec: &RobotSpec, link: &Mutex<()>, retry: Duration) -> bool {
         let _link = lock(link);
         let result = (|| {
             let rt = tokio::runtime::Builder::new_current_thread()
@@ -571,10 +608,11 @@ impl Daemon {
         })();
         let mut robots = lock(&self.robots);
         let Some(r) = robots.get_mut(name) else {
-            return;
+            return true;
         };
-        if r.view.state != RobotState::Probing {
-            return;
+        if !matches!(r.view.state, RobotState::Probing | RobotState::Offline) {
+            // A run took the robot meanwhile; it reports for itself.
+            return true;
         }
         match result {
             Ok(info) => {
@@ -582,11 +620,13 @@ impl Daemon {
                 r.view.device = Some(info);
                 r.view.state = RobotState::Idle;
                 r.view.error = None;
+                true
             }
             Err(e) => {
-                tracing::warn!(robot = name, error = %e, "robot probe failed");
+                tracing::warn!(robot = name, error = %e, retry_s = retry.as_secs(), "robot did not answer");
                 r.view.state = RobotState::Offline;
-                r.view.error = Some(e);
+                r.view.error = Some(format!("{e} (retrying in {} s)", retry.as_secs()));
+                false
             }
         }
     }
@@ -709,8 +749,8 @@ impl Daemon {
     }
 
     /// A run's thread: the live loop, then the bookkeeping.
-    fn drive(&self, name: &str, run: &Run, cfg: &LiveConfig, link: &Mutex<()>) {
-        let _link = lock(link);
+    fn drive(self: &Arc<Self>, name: &str, run: &Run, cfg: &LiveConfig, link: &Arc<Mutex<()>>) {
+        let guard = lock(link);
         let tolerance = cfg.experiment.tolerance;
         let radius = cfg.experiment.robot_radius;
         let mut device = None;
@@ -753,7 +793,8 @@ impl Daemon {
                 if device.is_some() {
                     r.view.device = device;
                 }
-                // A failure to reach the device marks the robot offline; the next run retries.
+                // A failure to reach the device marks the robot offline; it is supervised again
+                // below, and the next run tries anyway.
                 r.view.state = if error.is_some() {
                     RobotState::Offline
                 } else {
@@ -761,6 +802,11 @@ impl Daemon {
                 };
                 r.view.error = error.clone();
             }
+        }
+        drop(guard);
+        if error.is_some() {
+            // Supervise the link again: the robot shows when it is back.
+            let _ = self.supervise(name, cfg.spec.clone(), link.clone());
         }
         let mut view = lock(&run.view);
         view.status = status;
@@ -797,6 +843,7 @@ impl Daemon {
     /// Stop everything and wait (at most `limit`) for every run to complete its files.
     /// Returns the number of threads that had not ended by then.
     pub fn shutdown(&self, limit: Duration) -> usize {
+        self.closing.store(true, Ordering::Relaxed);
         self.stop_all();
         let deadline = std::time::Instant::now() + limit;
         let mut threads = std::mem::take(&mut *lock(&self.threads));
