@@ -43,6 +43,10 @@ struct Args {
     /// Exit when the host hangs up.
     #[arg(long)]
     once: bool,
+    /// On exit, print to stderr how many telegrams were sent (with and without reply) and how
+    /// many automaton steps (Moves) were served.
+    #[arg(long)]
+    stats: bool,
 }
 
 fn main() -> ExitCode {
@@ -97,6 +101,13 @@ fn run(args: Args) -> Result<()> {
     );
     if let Some(link) = &args.link {
         pty::remove_link(link, pty.path());
+    }
+    if args.stats {
+        let s = robot.stats();
+        eprintln!(
+            "nxt-bridge: {} reply-requested and {} no-reply telegrams, {} encoder readings, {} moves",
+            s.reply_requested, s.no_reply, s.readings, s.moves
+        );
     }
     end?;
     Ok(())

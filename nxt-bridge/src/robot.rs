@@ -40,7 +40,9 @@
 //! # Keeping the brick awake
 //!
 //! Only KEEPALIVE resets the brick's sleep timer, so the bridge sends one (without reply) at
-//! least every [`KEEPALIVE_INTERVAL_US`] whenever it is called. (A host that opens no session
+//! least every [`KEEPALIVE_INTERVAL_US`] whenever it is called, counting both wall time and the
+//! motion time it has commanded (an emulated brick in fast mode lives through the latter in
+//! no wall time at all). (A host that opens no session
 //! for longer than the brick's sleep limit lets it sleep; set the brick's sleep to "never" for
 //! long idle sessions.)
 
@@ -97,6 +99,8 @@ pub struct BridgeStats {
     pub no_reply: u64,
     /// Encoder readings (each is one GETOUTPUTSTATE per motor).
     pub readings: u64,
+    /// Moves started (automaton steps).
+    pub moves: u64,
 }
 
 /// What one motor was last told to do.
@@ -154,6 +158,9 @@ pub struct NxtRobot<T: Transport> {
     /// A move was seen ending late: the idle reading is final only after this time.
     settle_at_us: Option<u64>,
     last_keepalive_us: Option<u64>,
+    /// Motion time commanded since the last KEEPALIVE: a brick emulated in fast mode lives
+    /// through that much time however little wall time passes.
+    motion_since_keepalive_us: u64,
     failed: bool,
     failure: Option<String>,
     stats: BridgeStats,
@@ -229,6 +236,7 @@ impl<T: Transport> NxtRobot<T> {
             no_read_before_us: 0,
             settle_at_us: None,
             last_keepalive_us: None,
+            motion_since_keepalive_us: 0,
             failed: false,
             failure: None,
             stats,
@@ -322,8 +330,12 @@ impl<T: Transport> NxtRobot<T> {
         }
         match self.last_keepalive_us {
             None => self.last_keepalive_us = Some(now_us),
-            Some(t) if now_us.saturating_sub(t) >= KEEPALIVE_INTERVAL_US => {
+            Some(t)
+                if now_us.saturating_sub(t) >= KEEPALIVE_INTERVAL_US
+                    || self.motion_since_keepalive_us >= KEEPALIVE_INTERVAL_US =>
+            {
                 self.last_keepalive_us = Some(now_us);
+                self.motion_since_keepalive_us = 0;
                 self.stats.no_reply += 1;
                 if let Err(e) = send_no_reply(&mut self.transport, &KeepAlive) {
                     self.fail(&e);
@@ -478,6 +490,14 @@ impl<T: Transport> Robot for NxtRobot<T> {
     fn start_move(&mut self, left: i32, right: i32, speed: u16, now_us: u64) {
         self.keepalive(now_us);
         self.settle_at_us = None;
+        self.stats.moves += 1;
+        if self.failed {
+            // The brick does not hear us: nothing moves, and no deadline may be left behind
+            // (the serve loop is ending with the failure).
+            self.motion = Motion::Idle;
+            self.activity = Activity::Idle;
+            return;
+        }
         let big = u64::from(left.unsigned_abs().max(right.unsigned_abs()));
         let mut longest_us = 0u64;
         for (i, ticks) in [(0usize, left), (1usize, right)] {
@@ -514,6 +534,9 @@ impl<T: Transport> Robot for NxtRobot<T> {
             self.stale = true;
             return;
         }
+        self.motion_since_keepalive_us = self
+            .motion_since_keepalive_us
+            .saturating_add(longest_us + SETTLE_US);
         let wait_us = if self.config.fast {
             0
         } else {
@@ -531,6 +554,9 @@ impl<T: Transport> Robot for NxtRobot<T> {
 
     fn set_speed(&mut self, left: i16, right: i16, now_us: u64) {
         self.keepalive(now_us);
+        if self.failed {
+            return;
+        }
         let mut running = false;
         for (i, speed) in [(0usize, left), (1usize, right)] {
             let Some(track) = self.motors.get(i).copied() else {

@@ -25,10 +25,16 @@ struct Rig {
 
 impl Rig {
     fn new(config: BridgeConfig) -> Rig {
+        Rig::with_time_scale(config, 1)
+    }
+
+    /// The brick's clock runs `scale` times as fast as the bridge's (an emulator ahead of wall
+    /// time, as in fast mode).
+    fn with_time_scale(config: BridgeConfig, scale: u64) -> Rig {
         let clock = Arc::new(AtomicU64::new(0));
         let c = Arc::clone(&clock);
         let brick = EmulatedBrick::new(BrickConfig::default(), 0);
-        let transport = EmulatedTransport::new(brick, move || c.load(Ordering::SeqCst));
+        let transport = EmulatedTransport::new(brick, move || scale * c.load(Ordering::SeqCst));
         let robot = NxtRobot::open(transport, config).expect("the emulated brick answers");
         Rig {
             clock,
@@ -88,7 +94,8 @@ impl Rig {
                 .dispatcher
                 .next_deadline(&self.robot)
                 .filter(|&d| d <= until);
-            let t = next.unwrap_or(until).max(self.now());
+            // Time always moves on, so a deadline that is never cleared cannot spin this loop.
+            let t = next.unwrap_or(until).max(self.now() + 1);
             self.set_time(t);
             let mut bytes = Vec::new();
             self.dispatcher
@@ -416,6 +423,13 @@ fn a_silent_brick_is_a_failure() {
     // The move ends (so the host is not left waiting) and the failure is reported once.
     rig.until_reply(1_000_000);
     let msg = rig.robot.failure().expect("a failure");
+    // Whatever comes after, nothing moves and no deadline is left to spin on.
+    rig.send(Command::Move {
+        left: 45,
+        right: 45,
+        speed: 360,
+    });
+    assert_eq!(rig.robot.next_event_us(), None);
     assert!(msg.contains("did not answer GETOUTPUTSTATE"), "{msg}");
     assert!(msg.contains("emulated brick"), "{msg}");
     assert_eq!(rig.robot.failure(), None, "taken once");
@@ -459,6 +473,31 @@ fn keepalive_keeps_the_brick_awake() {
         });
         rig.until_reply(1_000_000);
     }
+    assert!(!rig.brick().is_off());
+    assert_eq!(rig.robot.failure(), None);
+}
+
+#[test]
+fn keepalive_counts_brick_time_too() {
+    // 2000 steps in 40 s of bridge time but over 10 minutes of brick time: the KEEPALIVEs must
+    // follow the motion commanded, not only the wall clock, or the brick falls asleep.
+    let mut rig = Rig::with_time_scale(BridgeConfig::parse("fast=true").unwrap(), 20);
+    rig.hello();
+    rig.arm(60_000);
+    for _ in 0..2000 {
+        rig.send(Command::Move {
+            left: 45,
+            right: 45,
+            speed: 360,
+        });
+        rig.until_reply(1_000_000);
+    }
+    assert!(rig.now() < 60_000_000, "{}", rig.now());
+    assert!(
+        rig.brick().now_us() > 11 * 60 * 1_000_000,
+        "{}",
+        rig.brick().now_us()
+    );
     assert!(!rig.brick().is_off());
     assert_eq!(rig.robot.failure(), None);
 }
