@@ -155,6 +155,16 @@ fn same_seed_same_trajectory_under_faults_with_obstacles_experiment_4() {
     faults_change_nothing(4, 11, 2);
 }
 
+/// A child process killed if the test fails before it exits by itself.
+struct Reaped(std::process::Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 /// The `sim-device` binary's `--faults`, with `lad` as an ordinary host on `serial:`: the bad
 /// link sits in another process, and the device's counters (printed at exit) show it skipped
 /// corrupt frames and answered duplicates from its cache.
@@ -162,21 +172,23 @@ fn same_seed_same_trajectory_under_faults_with_obstacles_experiment_4() {
 fn sim_device_faults_flag_with_lad_as_host() {
     let out = temp_dir("faults-sim-device");
     let truth = out.join("device-truth.jsonl");
-    let mut dev = Command::new(bin("sim-device"))
-        .args([
-            "--time-scale",
-            "0",
-            "--faults",
-            &format!("{FAULTS},seed=3"),
-            "--truth-log",
-        ])
-        .arg(&truth)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut dev = Reaped(
+        Command::new(bin("sim-device"))
+            .args([
+                "--time-scale",
+                "0",
+                "--faults",
+                &format!("{FAULTS},seed=3"),
+                "--truth-log",
+            ])
+            .arg(&truth)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
     let mut line = String::new();
-    BufReader::new(dev.stdout.take().unwrap())
+    BufReader::new(dev.0.stdout.take().unwrap())
         .read_line(&mut line)
         .unwrap();
     let pty = line
@@ -187,13 +199,18 @@ fn sim_device_faults_flag_with_lad_as_host() {
     lad_run(&format!("serial:{pty}"), &out, 1, 7, &[]);
     // SIGTERM: an orderly exit, which prints the counters.
     assert!(Command::new("kill")
-        .args(["-TERM", &dev.id().to_string()])
+        .args(["-TERM", &dev.0.id().to_string()])
         .status()
         .unwrap()
         .success());
     let mut err = String::new();
-    dev.stderr.take().unwrap().read_to_string(&mut err).unwrap();
-    assert!(dev.wait().unwrap().success(), "{err}");
+    dev.0
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert!(dev.0.wait().unwrap().success(), "{err}");
 
     let steps = lines(&out.join("trajectory.jsonl"));
     let trace = lad::batch::trace_episode(&Experiment::preset(1).unwrap(), 7, 0).unwrap();
