@@ -14,7 +14,6 @@ use std::time::{Duration, Instant};
 
 use lad_protocol::client::ClientError;
 use lad_protocol::faults::{FaultConfig, FaultStats};
-use lad_protocol::host::LinkConfig;
 use lad_protocol::{DeviceInfo, MotionState};
 use serde::Serialize;
 use thiserror::Error;
@@ -329,7 +328,7 @@ async fn drive(
                 },
                 other => other.clone(),
             };
-            let mut c = spec.connect(&sim, LinkConfig::default())?;
+            let mut c = spec.connect(&sim, spec.link_config())?;
             let info = c.client.hello().await.map_err(|e| link_error(e, &c))?;
             on_event(Event::Connected {
                 device: &info,

@@ -347,6 +347,20 @@ pub struct Connection {
 }
 
 impl RobotSpec {
+    /// The link timing that suits this robot. An NXT behind the bridge answers a motion only
+    /// after the bridge has read the brick over Bluetooth (100–150 ms round trips are
+    /// reported), so waiting the default 100 ms would retransmit most steps; duplicate
+    /// suppression makes that harmless but wasteful.
+    pub fn link_config(&self) -> LinkConfig {
+        match self {
+            RobotSpec::Nxt { .. } | RobotSpec::NxtUsb { .. } => LinkConfig {
+                timeout_us: 500_000,
+                ..LinkConfig::default()
+            },
+            _ => LinkConfig::default(),
+        }
+    }
+
     /// Open the link (starting the emulator for `sim`). Needs a tokio runtime.
     pub fn connect(&self, sim: &SimOptions, config: LinkConfig) -> Result<Connection, RobotError> {
         let (path, baud, emulator) = self.start_device(sim)?;

@@ -13,7 +13,6 @@ use lad::batch::Stats;
 use lad::engine::{Engine, Next};
 use lad::experiment::Experiment;
 use lad::robot_spec::{RobotSpec, SimOptions};
-use lad_protocol::host::LinkConfig;
 
 /// Arguments of `lad bench`.
 #[derive(clap::Args)]
@@ -40,7 +39,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         ..SimOptions::default()
     };
     let (lat, wall, bytes) = rt.block_on(async {
-        let mut c = spec.connect(&sim, LinkConfig::default())?;
+        let mut c = spec.connect(&sim, spec.link_config())?;
         c.client.hello().await?;
         c.client.arm(5000).await?;
         let mut latencies = Vec::with_capacity(args.steps as usize);
