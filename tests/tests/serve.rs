@@ -439,7 +439,13 @@ fn a_token_is_required_off_loopback_and_checked_on_every_request() {
     );
     assert_eq!(r.status, 200);
     assert_eq!(c.get("/api/robots?token=s3cret").status, 200);
-    assert_eq!(c.get("/?token=s3cret").status, 200);
+    let page = c.get("/?token=s3cret");
+    assert_eq!(page.status, 200);
+    // The page's buttons drive robots: no other site may frame it.
+    assert_eq!(page.header("x-frame-options"), Some("DENY"));
+    assert!(page
+        .header("content-security-policy")
+        .is_some_and(|p| p.contains("frame-ancestors 'none'")));
 }
 
 #[test]

@@ -241,7 +241,18 @@ fn asset(kind: &'static str, body: &'static str) -> Response {
 }
 
 async fn index() -> Response {
-    asset("text/html; charset=utf-8", INDEX_HTML)
+    let mut resp = asset("text/html; charset=utf-8", INDEX_HTML);
+    // Only our own script and style run, and no other site may frame the page (its buttons
+    // drive robots: no clickjacking).
+    resp.headers_mut().insert(
+        header::CONTENT_SECURITY_POLICY,
+        HeaderValue::from_static(
+            "default-src 'self'; img-src 'self' data:; object-src 'none'; frame-ancestors 'none'",
+        ),
+    );
+    resp.headers_mut()
+        .insert(header::X_FRAME_OPTIONS, HeaderValue::from_static("DENY"));
+    resp
 }
 
 async fn app_js() -> Response {
