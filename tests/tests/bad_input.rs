@@ -1,0 +1,255 @@
+//! The bad-input catalogue: every case gets one line naming the problem and the fix, a
+//! non-zero exit, and no panic or backtrace. Devices that misbehave are played by this test
+//! on a real pty it opens itself.
+
+use std::path::Path;
+use std::process::Command;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use lad_protocol::frame::FrameBuf;
+use lad_protocol::pty::{Pty, ReadOutcome};
+use lad_protocol::{Accumulator, ErrorCode, Feed, Reply, Request, Response};
+use lad_tests::*;
+
+/// Run `lad ARGS` and return its stderr after checking the exit and the one-line rule.
+#[track_caller]
+fn fails_with(args: &[&str], want: &str) -> String {
+    let o = Command::new(bin("lad"))
+        .args(args)
+        .env("RUST_BACKTRACE", "1")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!o.status.success(), "{args:?} succeeded");
+    assert!(err.contains(want), "{args:?}: expected {want:?} in: {err}");
+    assert_eq!(
+        err.trim_end().lines().count(),
+        1,
+        "{args:?}: not one line: {err}"
+    );
+    assert!(
+        !err.contains("panicked") && !err.contains("backtrace"),
+        "{err}"
+    );
+    err
+}
+
+/// A misbehaving device on a pty, run by a thread of this test until dropped.
+struct FakeDevice {
+    path: std::path::PathBuf,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl FakeDevice {
+    /// `answer` gets everything the host wrote and returns what the device writes back.
+    fn new(mut answer: impl FnMut(&[u8]) -> Vec<u8> + Send + 'static) -> FakeDevice {
+        let pty = Pty::open().unwrap();
+        let path = pty.path().to_owned();
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let mut buf = [0u8; 512];
+            while !s.load(Ordering::Relaxed) {
+                match pty.read(&mut buf) {
+                    Ok(ReadOutcome::Data(n)) => {
+                        let out = answer(&buf[..n]);
+                        let _ = pty.write(&out);
+                    }
+                    // A device polling its UART; the host's timeouts are what is under test.
+                    _ => std::thread::sleep(std::time::Duration::from_millis(1)),
+                }
+            }
+        });
+        FakeDevice {
+            path,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    fn robot(&self) -> String {
+        format!("serial:{}", self.path.display())
+    }
+}
+
+impl Drop for FakeDevice {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn out(name: &str) -> String {
+    temp_dir(name).join("out").display().to_string()
+}
+
+#[test]
+fn a_silent_device() {
+    let dev = FakeDevice::new(|_| Vec::new());
+    fails_with(
+        &["run", "--robot", &dev.robot(), "--out", &out("silent")],
+        "did not answer Hello",
+    );
+}
+
+#[test]
+fn a_device_that_sends_garbage() {
+    let dev = FakeDevice::new(|_| (0..200u32).map(|i| (i * 37 % 251) as u8).collect());
+    fails_with(
+        &["run", "--robot", &dev.robot(), "--out", &out("garbage")],
+        "did not answer Hello",
+    );
+}
+
+#[test]
+fn a_device_that_echoes() {
+    let dev = FakeDevice::new(|input| input.to_vec());
+    fails_with(
+        &["run", "--robot", &dev.robot(), "--out", &out("echo")],
+        "did not answer Hello",
+    );
+}
+
+#[test]
+fn a_device_that_speaks_another_version() {
+    let mut acc = Accumulator::new();
+    let dev = FakeDevice::new(move |input| {
+        let mut out = Vec::new();
+        let mut rest = input;
+        while let Feed::Frame { msg, remaining } = acc.feed::<Request>(rest) {
+            let reply = Reply {
+                seq: msg.seq,
+                response: Response::Error(ErrorCode::VersionMismatch { supported: 2 }),
+            };
+            out.extend_from_slice(FrameBuf::new(&reply).unwrap().as_bytes());
+            rest = remaining;
+        }
+        out
+    });
+    let err = fails_with(
+        &["run", "--robot", &dev.robot(), "--out", &out("version")],
+        "version mismatch",
+    );
+    assert!(
+        err.contains("v2") && err.contains("v1"),
+        "names both versions: {err}"
+    );
+}
+
+#[test]
+fn an_nxt_on_a_serial_robot() {
+    let brick = SimDevice::spawn(&["--personality", "nxt"]);
+    let robot = format!("serial:{}", brick.pty.display());
+    fails_with(
+        &["run", "--robot", &robot, "--out", &out("nxt-serial")],
+        "is it a lad protocol device",
+    );
+}
+
+#[test]
+fn a_busy_port() {
+    let dev = SimDevice::spawn(&["--time-scale", "0"]);
+    let rt = runtime();
+    let _g = rt.enter();
+    let _held = open_serial(&dev.pty, 115_200).unwrap();
+    let robot = format!("serial:{}", dev.pty.display());
+    fails_with(&["run", "--robot", &robot, "--out", &out("busy")], "busy");
+}
+
+#[test]
+fn an_unwritable_output_folder() {
+    fails_with(
+        &[
+            "run",
+            "--robot",
+            "sim",
+            "--out",
+            "/proc/lad-cannot-write-here",
+        ],
+        "choose another --out",
+    );
+    fails_with(
+        &[
+            "batch",
+            "--experiment",
+            "1",
+            "--episodes",
+            "1",
+            "--out",
+            "/proc/lad-cannot-write-here",
+        ],
+        "choose another --out",
+    );
+}
+
+#[test]
+fn malformed_and_out_of_range_files() {
+    let dir = temp_dir("bad-files");
+    let write = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p.display().to_string()
+    };
+    let o = dir.join("out").display().to_string();
+    let a = write(
+        "a.toml",
+        "base = 1\n[scheme]\nkind = \"p\"\na = 1.5\nb = 0.7\n",
+    );
+    fails_with(
+        &["run", "--robot", "sim", "--experiment", &a, "--out", &o],
+        "scheme.a",
+    );
+    let tol = write("tol.toml", "base = 1\ntolerance = -1.0\n");
+    fails_with(&["batch", "--experiment", &tol, "--out", &o], "tolerance");
+    let typo = write("typo.toml", "base = 1\ntolerence = 2.0\n");
+    fails_with(&["batch", "--experiment", &typo, "--out", &o], "tolerence");
+    let start = write(
+        "start.toml",
+        "base = 1\n[obstacles]\ndiscs = [[0.0, 0.0, 3.0]]\n",
+    );
+    fails_with(&["batch", "--experiment", &start, "--out", &o], "start");
+    let not_toml = write("junk.toml", "this is [not toml");
+    fails_with(
+        &["batch", "--experiment", &not_toml, "--out", &o],
+        "junk.toml",
+    );
+    let world = write("world.toml", "[geometry]\nwheel_radius_cm = -1.0\n");
+    fails_with(
+        &["run", "--robot", &format!("sim:{world}"), "--out", &o],
+        "geometry.wheel_radius_cm",
+    );
+    let missing = dir.join("nope.toml").display().to_string();
+    fails_with(
+        &[
+            "run",
+            "--robot",
+            "sim",
+            "--experiment",
+            &missing,
+            "--out",
+            &o,
+        ],
+        "nope.toml",
+    );
+    assert!(
+        !Path::new(&o).join("trajectory.jsonl").exists()
+            || std::fs::read_to_string(Path::new(&o).join("trajectory.jsonl"))
+                .unwrap()
+                .is_empty()
+    );
+}
+
+#[test]
+fn bad_flags_get_clap_errors_not_panics() {
+    let o = Command::new(bin("lad"))
+        .args(["run", "--robot", "sim", "--seed", "minus-one", "--out", "x"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("--seed") && !err.contains("panicked"), "{err}");
+}
