@@ -30,24 +30,28 @@ fn chromium() -> Option<&'static str> {
     })
 }
 
-/// A headless Chromium, killed when dropped.
-struct Browser {
-    child: Child,
-    ws: WebSocket<TcpStream>,
-    next_id: u64,
+/// A child process killed when dropped, so a failing step never leaves a browser behind.
+struct Killed(Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
 }
 
-impl Drop for Browser {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
+/// A headless Chromium, killed when dropped.
+struct Browser {
+    // Field order: the websocket closes before the process is killed.
+    ws: WebSocket<TcpStream>,
+    next_id: u64,
+    _child: Killed,
 }
 
 impl Browser {
     fn launch(exe: &str) -> Browser {
         let profile = temp_dir("dashboard-chromium-profile");
-        let mut child = Command::new(exe)
+        let child = Command::new(exe)
             .args([
                 "--headless",
                 "--no-sandbox",
@@ -66,9 +70,10 @@ impl Browser {
             .stderr(Stdio::piped())
             .spawn()
             .expect("chromium starts");
+        let mut child = Killed(child);
         // Chromium announces its DevTools endpoint on stderr. A thread keeps draining stderr
         // so the browser never blocks on a full pipe.
-        let stderr = child.stderr.take().expect("stderr");
+        let stderr = child.0.stderr.take().expect("stderr");
         let (tx, rx) = mpsc::channel();
         std::thread::spawn(move || {
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
@@ -99,9 +104,9 @@ impl Browser {
         stream.set_read_timeout(Some(LIMIT)).expect("timeout");
         let (ws, _) = tungstenite::client(page_url.as_str(), stream).expect("DevTools handshake");
         Browser {
-            child,
             ws,
             next_id: 0,
+            _child: child,
         }
     }
 
