@@ -28,32 +28,41 @@ pub fn bin(name: &str) -> PathBuf {
     );
 }
 
-/// A `sim-device` process, killed when dropped.
-pub struct SimDevice {
+/// A device process (`sim-device`, `nxt-bridge`) that announces `pty: PATH` on its first
+/// line; killed when dropped.
+pub struct DeviceProcess {
     child: Child,
     /// The pty it announced on its first line.
     pub pty: PathBuf,
 }
 
-impl SimDevice {
+/// The emulator is the device most tests start.
+pub type SimDevice = DeviceProcess;
+
+impl DeviceProcess {
     /// Start the real `sim-device` binary with `args` and read its `pty: PATH` line.
-    pub fn spawn(args: &[&str]) -> SimDevice {
-        let mut child = Command::new(bin("sim-device"))
+    pub fn spawn(args: &[&str]) -> DeviceProcess {
+        Self::spawn_bin("sim-device", args)
+    }
+
+    /// Start workspace binary `name` with `args` and read its `pty: PATH` line.
+    pub fn spawn_bin(name: &str, args: &[&str]) -> DeviceProcess {
+        let mut child = Command::new(bin(name))
             .args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .spawn()
-            .expect("sim-device starts");
+            .unwrap_or_else(|e| panic!("{name} starts: {e}"));
         let mut line = String::new();
         BufReader::new(child.stdout.take().expect("stdout"))
             .read_line(&mut line)
             .expect("first line");
         let pty = line
             .strip_prefix("pty: ")
-            .unwrap_or_else(|| panic!("first line was {line:?}"))
+            .unwrap_or_else(|| panic!("{name}: first line was {line:?}"))
             .trim_end()
             .into();
-        SimDevice { child, pty }
+        DeviceProcess { child, pty }
     }
 
     /// The process id.
@@ -67,7 +76,7 @@ impl SimDevice {
     }
 }
 
-impl Drop for SimDevice {
+impl Drop for DeviceProcess {
     fn drop(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();

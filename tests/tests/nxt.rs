@@ -2,52 +2,17 @@
 //! answering LCP on a pty with the Bluetooth length prefix) driven by the nxt-bridge, either as
 //! its own binary serving a pty (a) or in-process inside `lad run --robot nxt:PTY` (b).
 
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::Command;
 
 use lad_tests::*;
 use serde_json::Value;
-
-/// A device binary (`nxt-bridge`) announcing `pty: PATH` on its first line; killed when dropped.
-struct Device {
-    child: Child,
-    pty: PathBuf,
-}
-
-impl Device {
-    fn spawn(name: &str, args: &[&str]) -> Device {
-        let mut child = Command::new(bin(name))
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .spawn()
-            .unwrap_or_else(|e| panic!("{name} starts: {e}"));
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().expect("stdout"))
-            .read_line(&mut line)
-            .expect("first line");
-        let pty = line
-            .strip_prefix("pty: ")
-            .unwrap_or_else(|| panic!("{name}: first line was {line:?}"))
-            .trim_end()
-            .into();
-        Device { child, pty }
-    }
-}
-
-impl Drop for Device {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
 
 #[test]
 fn conformance_passes_through_the_bridge_binary() {
     // Real time: the suite checks the device clock and the watchdog.
     let brick = SimDevice::spawn(&["--personality", "nxt"]);
-    let bridge = Device::spawn(
+    let bridge = DeviceProcess::spawn_bin(
         "nxt-bridge",
         &["--nxt", brick.pty.to_str().expect("utf-8 path")],
     );

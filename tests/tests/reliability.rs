@@ -194,3 +194,56 @@ fn lad_killed_mid_run_leaves_a_valid_log() {
         assert_eq!(v["step"].as_u64().unwrap(), i as u64 + 1);
     }
 }
+
+#[test]
+fn host_killed_mid_motion_the_nxt_bridge_brakes_the_brick_within_its_watchdog_period() {
+    let dir = temp_dir("kill-host-nxt");
+    let truth = dir.join("truth.jsonl");
+    // The emulated brick in real time, logging where its drive motors stop.
+    let brick = DeviceProcess::spawn(&[
+        "--personality",
+        "nxt",
+        "--truth-log",
+        &truth.display().to_string(),
+    ]);
+    let bridge =
+        DeviceProcess::spawn_bin("nxt-bridge", &["--nxt", &brick.pty.display().to_string()]);
+    let robot = format!("serial:{}", bridge.pty.display());
+    let (mut lad, session_at) = start_lad(&robot, &long_actions(&dir), &dir.join("out"), 200);
+    std::thread::sleep(Duration::from_millis(400));
+    lad.kill().unwrap();
+    let killed_after = session_at.elapsed();
+    lad.wait().unwrap();
+    let started = Instant::now();
+    let line = loop {
+        if let Some(l) = std::fs::read_to_string(&truth)
+            .ok()
+            .and_then(|t| t.lines().next().map(str::to_owned))
+        {
+            break l;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(5),
+            "the brick's motors never stopped: the robot ran away"
+        );
+        std::thread::yield_now();
+    };
+    let v: Value = serde_json::from_str(&line).unwrap();
+    let deg = v["left"]
+        .as_i64()
+        .unwrap()
+        .abs()
+        .max(v["right"].as_i64().unwrap().abs());
+    assert!(
+        deg > 0 && deg < 3600,
+        "the motion was cut short: {deg} degrees"
+    );
+    // The bridge runs the brick at about 360 deg/s for this speed (power 40 × 9 deg/s).
+    let ran = Duration::from_secs_f64(deg as f64 / 360.0);
+    assert!(
+        ran <= killed_after + Duration::from_millis(200 + 250),
+        "ran {ran:?}, host killed after {killed_after:?}"
+    );
+    drop(bridge);
+    drop(brick);
+}
