@@ -211,6 +211,21 @@ impl Engine {
         self.config.actions[self.action]
     }
 
+    /// The link was lost in the middle of a motion and has been re-established: the device's
+    /// counters start again from `ticks`, and whether the interrupted motion ran (wholly, in
+    /// part, or not at all) is unknown. Odometry carries on from its last pose with the new
+    /// tick origin, and the next action is drawn afresh by Eq. 11 without learning from the
+    /// lost one, which is never replayed: a stale command must not move the robot.
+    pub fn resume(&mut self, ticks: (i32, i32)) -> Motion {
+        let pose = self.odometry.pose();
+        self.odometry = Odometry::new(self.config.geometry, pose, ticks);
+        self.odometry
+            .warm(&self.config.actions.map(|m| (m.left, m.right)));
+        self.last_ticks = ticks;
+        self.action = self.automaton.select();
+        self.config.actions[self.action]
+    }
+
     /// The last motion finished with the encoders at `ticks` (left, right); `stalled` if the
     /// device reported a stall. Returns the step's record and what to do next.
     #[inline]

@@ -46,6 +46,9 @@ pub struct LiveConfig {
     pub faults: Option<FaultConfig>,
     /// The run folder; it must exist and be writable.
     pub out: PathBuf,
+    /// Serial and NXT robots: when the device disappears mid-run, wait this long for it to
+    /// come back on the same path (with backoff) instead of ending the run.
+    pub reconnect: Option<Duration>,
 }
 
 /// What the loop reports to its caller as it goes.
@@ -358,6 +361,38 @@ async fn drive(
             };
             let report = match result {
                 Some(Ok(r)) => r,
+                Some(Err(e))
+                    if cfg.reconnect.is_some()
+                        && lost_link(&e)
+                        && !matches!(cfg.spec, RobotSpec::Sim { .. }) =>
+                {
+                    save_link(st, c);
+                    let limit = cfg.reconnect.unwrap_or_default();
+                    tracing::warn!("the robot on {} went away ({e}); waiting up to {limit:?} for it to come back", c.path.display());
+                    match reconnect(cfg, limit, &mut stop).await? {
+                        Some(mut fresh) => {
+                            let r = fresh
+                                .conn
+                                .client
+                                .report()
+                                .await
+                                .map_err(|e| link_error(e, &fresh.conn))?;
+                            on_event(Event::Connected {
+                                device: &fresh.info,
+                                path: &fresh.path,
+                            });
+                            st.device = Some(fresh.info);
+                            // The replaced connection is dropped here, after the new one opened.
+                            *c = fresh.conn;
+                            motion = engine.resume((r.left, r.right));
+                            continue;
+                        }
+                        None => {
+                            record_episode(st, &engine, &episode);
+                            return Ok(End::Interrupted);
+                        }
+                    }
+                }
                 Some(Err(e)) => {
                     record_episode(st, &engine, &episode);
                     save_link(st, c);
@@ -426,6 +461,68 @@ async fn drive(
         save_link(st, c);
     }
     Ok(End::Finished)
+}
+
+/// Whether an error means the device went away (rather than refused something).
+fn lost_link(e: &ClientError) -> bool {
+    matches!(
+        e,
+        ClientError::Disconnected | ClientError::Timeout { .. } | ClientError::Io(_)
+    )
+}
+
+/// A re-established link: handshake done, watchdog re-armed.
+struct Fresh {
+    conn: Connection,
+    info: DeviceInfo,
+    path: PathBuf,
+}
+
+/// Reopen the robot's path until it answers `Hello` again, backing off from 100 ms to 2 s,
+/// for at most `limit`; re-arm the watchdog. `None` if stopped meanwhile.
+async fn reconnect(
+    cfg: &LiveConfig,
+    limit: Duration,
+    stop: &mut std::pin::Pin<&mut impl Future<Output = ()>>,
+) -> Result<Option<Fresh>, LiveError> {
+    let deadline = Instant::now() + limit;
+    let mut delay = Duration::from_millis(100);
+    loop {
+        let attempt = async {
+            let mut c = cfg
+                .spec
+                .connect(&SimOptions::default(), cfg.spec.link_config())
+                .map_err(|e| e.to_string())?;
+            let info = c.client.hello().await.map_err(|e| e.to_string())?;
+            c.client
+                .arm(cfg.watchdog_ms)
+                .await
+                .map_err(|e| e.to_string())?;
+            let path = c.path.clone();
+            Ok::<_, String>(Fresh {
+                conn: c,
+                info,
+                path,
+            })
+        };
+        let why = match attempt.await {
+            Ok(fresh) => {
+                tracing::info!("reconnected to {}", fresh.path.display());
+                return Ok(Some(fresh));
+            }
+            Err(why) => why,
+        };
+        if Instant::now() + delay > deadline {
+            return Err(LiveError::Link(format!(
+                "the robot did not come back within {limit:?} (last attempt: {why})"
+            )));
+        }
+        tokio::select! {
+            _ = tokio::time::sleep(delay) => {}
+            _ = stop.as_mut() => return Ok(None),
+        }
+        delay = (delay * 2).min(Duration::from_secs(2));
+    }
 }
 
 /// A short name for the kind of device, for progress lines and the dashboard.

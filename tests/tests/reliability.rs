@@ -247,3 +247,83 @@ fn host_killed_mid_motion_the_nxt_bridge_brakes_the_brick_within_its_watchdog_pe
     drop(bridge);
     drop(brick);
 }
+
+#[test]
+fn reconnect_resumes_without_replaying_the_interrupted_command() {
+    let dir = temp_dir("reconnect");
+    let link = dir.join("robot").display().to_string();
+    let (t1, t2) = (dir.join("truth1.jsonl"), dir.join("truth2.jsonl"));
+    let device = |truth: &std::path::Path| {
+        DeviceProcess::spawn(&[
+            "--time-scale",
+            "4",
+            "--link",
+            &link,
+            "--truth-log",
+            &truth.display().to_string(),
+        ])
+    };
+    let first = device(&t1);
+    let out = dir.join("out");
+    let mut lad = Command::new(bin("lad"))
+        .args([
+            "run",
+            "--robot",
+            &format!("serial:{link}"),
+            "--reconnect",
+            "--experiment",
+            "1",
+            "--seed",
+            "3",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&out)
+        .spawn()
+        .unwrap();
+    let log = out.join("trajectory.jsonl");
+    let started = Instant::now();
+    while std::fs::read_to_string(&log).map_or(0, |t| t.lines().count()) < 5 {
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "no steps logged"
+        );
+        std::thread::yield_now();
+    }
+    drop(first); // the robot is unplugged mid-run…
+    let _second = device(&t2); // … and comes back on the same path
+    let status = lad.wait().unwrap();
+    assert!(status.success(), "{status:?}");
+    let read = |p: &std::path::Path| -> Vec<Value> {
+        std::fs::read_to_string(p)
+            .unwrap_or_default()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
+    let steps = read(&log);
+    let (before, after) = (read(&t1), read(&t2));
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(
+        summary["reached"],
+        Value::Bool(true),
+        "the run carried on to the goal"
+    );
+    // The second device executed exactly the steps logged after the reconnect, each once; the
+    // interrupted command was not sent to it again. (The first device may have finished the
+    // interrupted motion without its report getting through.)
+    let k = steps.len() - after.len();
+    assert!(
+        k == before.len() || k + 1 == before.len(),
+        "{} steps, {} motions before, {} after",
+        steps.len(),
+        before.len(),
+        after.len()
+    );
+    assert!(!after.is_empty());
+    // And the first motion the new device ran is the step after the reconnect, counted from
+    // the new session's zero.
+    assert_eq!(steps[k]["ticks"][0], after[0]["left"]);
+    assert_eq!(steps[k]["ticks"][1], after[0]["right"]);
+}

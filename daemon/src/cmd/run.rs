@@ -55,6 +55,14 @@ pub struct Args {
     /// not change; `summary.json`'s `link` block shows what was injected and survived.
     #[arg(long, value_name = "SPEC")]
     pub faults: Option<FaultConfig>,
+    /// `serial:`/`nxt:` robots: if the device disappears mid-run, wait for it to come back on
+    /// the same path (with backoff), re-handshake, re-arm and carry on without replaying the
+    /// interrupted command. Without this the run stops with intact files.
+    #[arg(long)]
+    pub reconnect: bool,
+    /// How long `--reconnect` waits for the device, seconds.
+    #[arg(long, default_value_t = 30, requires = "reconnect")]
+    pub reconnect_timeout_s: u32,
 }
 
 /// Run the live loop.
@@ -88,6 +96,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         watchdog_ms: args.watchdog_ms,
         faults: args.faults,
         out: args.out.clone(),
+        reconnect: args
+            .reconnect
+            .then(|| Duration::from_secs(u64::from(args.reconnect_timeout_s))),
     };
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -730,6 +730,8 @@ impl Daemon {
             watchdog_ms: req.watchdog_ms,
             faults: None,
             out: dir,
+            // The daemon supervises its links itself (backoff, status shown), between runs.
+            reconnect: None,
         };
         let daemon = self.clone();
         let link = robot.link.clone();
