@@ -5,7 +5,7 @@
 //! (exit 1 with a one-line error).
 
 use std::io::Write;
-use std::os::fd::{AsFd, OwnedFd};
+use std::os::fd::AsFd;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -13,7 +13,6 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use lad_protocol::device::Dispatcher;
 use lad_protocol::pty::{self, Pty};
-use nix::sys::signal::{SigSet, Signal};
 use nxt_bridge::{BluetoothSerial, BridgeConfig, NxtRobot, Transport, Usb};
 
 /// Drive a stock LEGO NXT brick with direct commands and serve it as a lad protocol device on
@@ -62,12 +61,8 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Args) -> Result<()> {
-    // Block the stop signals before any thread exists, so only the waiter thread receives them
-    // and they turn into an orderly exit (motors braked).
-    let mut stop = SigSet::empty();
-    stop.add(Signal::SIGTERM);
-    stop.add(Signal::SIGINT);
-    stop.thread_block().context("cannot block SIGTERM/SIGINT")?;
+    // First, before any thread exists: SIGTERM/SIGINT become an orderly stop of the serve loop.
+    let wake_rx = pty::stop_on_signals()?;
 
     let config = BridgeConfig::parse(&args.config)?;
     let transport: Box<dyn Transport + Send> = match &args.nxt {
@@ -86,9 +81,6 @@ fn run(args: Args) -> Result<()> {
             .and_then(|()| out.flush())
             .context("cannot write to stdout")?;
     }
-
-    let (wake_rx, wake_tx) = nix::unistd::pipe().context("cannot create the wake-up pipe")?;
-    spawn_signal_waiter(stop, wake_tx)?;
 
     let mut dispatcher = Dispatcher::new();
     let end = pty::serve(
@@ -110,20 +102,5 @@ fn run(args: Args) -> Result<()> {
         );
     }
     end?;
-    Ok(())
-}
-
-/// Wait for SIGTERM/SIGINT on a thread (sigwait needs no handler, hence no unsafe) and wake the
-/// serve loop through the pipe.
-fn spawn_signal_waiter(stop: SigSet, wake_tx: OwnedFd) -> Result<()> {
-    std::thread::Builder::new()
-        .name("signals".into())
-        .spawn(move || {
-            if stop.wait().is_ok() {
-                // If the write fails the loop is gone already; nothing left to wake.
-                let _ = nix::unistd::write(&wake_tx, b"x");
-            }
-        })
-        .context("cannot start the signal thread")?;
     Ok(())
 }

@@ -46,6 +46,9 @@ pub enum PtyError {
         /// What went wrong and what to do.
         reason: String,
     },
+    /// SIGTERM/SIGINT could not be set up to stop the device in order.
+    #[error("cannot set up SIGTERM/SIGINT handling: {0}")]
+    Signals(Errno),
     /// Reading from or writing to the master failed unexpectedly.
     #[error("pseudo-terminal I/O failed: {0}")]
     Io(Errno),
@@ -172,6 +175,32 @@ pub fn remove_link(link: &Path, target: &Path) {
         // Best effort: a link left behind is replaced by the next run anyway.
         let _ = fs::remove_file(link);
     }
+}
+
+/// Turn SIGTERM and SIGINT into the `wake` descriptor [`serve`] takes, so a device process
+/// stops in order (motors stopped, link removed) instead of dying mid-frame.
+///
+/// Blocks both signals in the calling thread and starts a thread that waits for them with
+/// `sigwait` and then writes to a pipe; the returned read end becomes readable at the first
+/// signal. Call it first thing in `main`, before any other thread exists, so that every thread
+/// inherits the mask and only the waiter ever receives the signals.
+pub fn stop_on_signals() -> Result<OwnedFd, PtyError> {
+    use nix::sys::signal::{SigSet, Signal};
+    let mut stop = SigSet::empty();
+    stop.add(Signal::SIGTERM);
+    stop.add(Signal::SIGINT);
+    stop.thread_block().map_err(PtyError::Signals)?;
+    let (wake_rx, wake_tx) = nix::unistd::pipe().map_err(PtyError::Signals)?;
+    std::thread::Builder::new()
+        .name("signals".into())
+        .spawn(move || {
+            if stop.wait().is_ok() {
+                // If the write fails the serve loop is gone already; nothing left to wake.
+                let _ = nix::unistd::write(&wake_tx, b"x");
+            }
+        })
+        .map_err(|_| PtyError::Signals(Errno::EAGAIN))?;
+    Ok(wake_rx)
 }
 
 /// How [`serve`] ended.

@@ -7,7 +7,7 @@
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
-use std::os::fd::{AsFd, OwnedFd};
+use std::os::fd::AsFd;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -16,7 +16,6 @@ use clap::{Parser, ValueEnum};
 use lad_protocol::device::Dispatcher;
 use lad_protocol::faults::{FaultConfig, FaultInjector};
 use lad_protocol::pty::{self, Pty};
-use nix::sys::signal::{SigSet, Signal};
 use sim_device::nxt::{DrivePorts, Latency, NxtConfig, NxtDevice};
 use sim_device::{world, Noise, Sim, SimRobot, World};
 
@@ -119,12 +118,8 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Args) -> Result<()> {
-    // Block the stop signals before anything else (and before any thread exists), so they are
-    // only ever received by the waiter thread below and turn into an orderly exit.
-    let mut stop = SigSet::empty();
-    stop.add(Signal::SIGTERM);
-    stop.add(Signal::SIGINT);
-    stop.thread_block().context("cannot block SIGTERM/SIGINT")?;
+    // First, before any thread exists: SIGTERM/SIGINT become an orderly stop of the serve loop.
+    let wake_rx = pty::stop_on_signals()?;
 
     let mut world = match &args.world {
         Some(path) => world::load(path)?,
@@ -186,9 +181,6 @@ fn run(args: Args) -> Result<()> {
             .context("cannot write to stdout")?;
     }
 
-    let (wake_rx, wake_tx) = nix::unistd::pipe().context("cannot create the wake-up pipe")?;
-    spawn_signal_waiter(stop, wake_tx)?;
-
     let mut dispatcher = Dispatcher::new();
     let mut faults = args.faults.as_ref().map(FaultInjector::new);
     let end = if let Some(b) = brick.as_mut() {
@@ -217,20 +209,5 @@ fn run(args: Args) -> Result<()> {
         pty::remove_link(link, pty.path());
     }
     end?;
-    Ok(())
-}
-
-/// Wait for SIGTERM/SIGINT on a thread (sigwait needs no handler, hence no unsafe) and wake the
-/// serve loop through the pipe.
-fn spawn_signal_waiter(stop: SigSet, wake_tx: OwnedFd) -> Result<()> {
-    std::thread::Builder::new()
-        .name("signals".into())
-        .spawn(move || {
-            if stop.wait().is_ok() {
-                // If the write fails the loop is gone already; nothing left to wake.
-                let _ = nix::unistd::write(&wake_tx, b"x");
-            }
-        })
-        .context("cannot start the signal thread")?;
     Ok(())
 }

@@ -53,22 +53,27 @@ fn start_lad(
     (lad, Instant::now())
 }
 
-#[test]
-fn host_killed_mid_motion_the_device_stops_within_its_watchdog_period() {
-    let dir = temp_dir("kill-host");
-    let truth = dir.join("truth.jsonl");
-    let dev = SimDevice::spawn(&["--truth-log", &truth.display().to_string()]);
-    let robot = format!("serial:{}", dev.pty.display());
-    let (mut lad, session_at) = start_lad(&robot, &long_actions(&dir), &dir.join("out"), 200);
-    // Let the first 10-second action run for a while, then kill the host outright.
+/// Start `lad run` on `robot` with 10-second actions and a 200 ms watchdog, let the first
+/// action run for a while, kill `lad` outright (SIGKILL: no chance to send Stop), and check
+/// from the device's truth log that the motors stopped within the watchdog period: the wheel
+/// turned at 360 ticks/s from the handshake at the earliest, so for no longer than until the
+/// kill plus the period plus `slack` for scheduling (and the brick's braked overshoot).
+#[track_caller]
+fn kill_host_and_check_the_motors_stop(
+    dir: &std::path::Path,
+    robot: &str,
+    truth: &std::path::Path,
+    slack_ms: u64,
+) {
+    let (mut lad, session_at) = start_lad(robot, &long_actions(dir), &dir.join("out"), 200);
     std::thread::sleep(Duration::from_millis(400));
-    lad.kill().unwrap(); // SIGKILL: no chance to send Stop
+    lad.kill().unwrap();
     let killed_after = session_at.elapsed();
     lad.wait().unwrap();
-    // The watchdog ends the motion; the emulator logs the pose and ticks where it stopped.
+    // The watchdog ends the motion; the device logs the pose and ticks where it stopped.
     let started = Instant::now();
     let line = loop {
-        if let Some(l) = std::fs::read_to_string(&truth)
+        if let Some(l) = std::fs::read_to_string(truth)
             .ok()
             .and_then(|t| t.lines().next().map(str::to_owned))
         {
@@ -90,14 +95,24 @@ fn host_killed_mid_motion_the_device_stops_within_its_watchdog_period() {
         ticks > 0 && ticks < 3600,
         "the motion was cut short: {ticks} ticks"
     );
-    // It ran at 360 ticks/s from (at the earliest) the handshake: no longer than until the
-    // kill plus one watchdog period, with 150 ms for scheduling.
     let ran = Duration::from_secs_f64(ticks as f64 / 360.0);
     assert!(
-        ran <= killed_after + Duration::from_millis(200 + 150),
+        ran <= killed_after + Duration::from_millis(200 + slack_ms),
         "ran {ran:?}, host killed after {killed_after:?}"
     );
-    drop(dev);
+}
+
+#[test]
+fn host_killed_mid_motion_the_device_stops_within_its_watchdog_period() {
+    let dir = temp_dir("kill-host");
+    let truth = dir.join("truth.jsonl");
+    let dev = SimDevice::spawn(&["--truth-log", &truth.display().to_string()]);
+    kill_host_and_check_the_motors_stop(
+        &dir,
+        &format!("serial:{}", dev.pty.display()),
+        &truth,
+        150,
+    );
 }
 
 #[test]
@@ -199,7 +214,8 @@ fn lad_killed_mid_run_leaves_a_valid_log() {
 fn host_killed_mid_motion_the_nxt_bridge_brakes_the_brick_within_its_watchdog_period() {
     let dir = temp_dir("kill-host-nxt");
     let truth = dir.join("truth.jsonl");
-    // The emulated brick in real time, logging where its drive motors stop.
+    // The emulated brick in real time, logging where its drive motors stop; the bridge runs it
+    // at about 360 deg/s for this speed (power 40 × 9 deg/s).
     let brick = DeviceProcess::spawn(&[
         "--personality",
         "nxt",
@@ -208,44 +224,12 @@ fn host_killed_mid_motion_the_nxt_bridge_brakes_the_brick_within_its_watchdog_pe
     ]);
     let bridge =
         DeviceProcess::spawn_bin("nxt-bridge", &["--nxt", &brick.pty.display().to_string()]);
-    let robot = format!("serial:{}", bridge.pty.display());
-    let (mut lad, session_at) = start_lad(&robot, &long_actions(&dir), &dir.join("out"), 200);
-    std::thread::sleep(Duration::from_millis(400));
-    lad.kill().unwrap();
-    let killed_after = session_at.elapsed();
-    lad.wait().unwrap();
-    let started = Instant::now();
-    let line = loop {
-        if let Some(l) = std::fs::read_to_string(&truth)
-            .ok()
-            .and_then(|t| t.lines().next().map(str::to_owned))
-        {
-            break l;
-        }
-        assert!(
-            started.elapsed() < Duration::from_secs(5),
-            "the brick's motors never stopped: the robot ran away"
-        );
-        std::thread::yield_now();
-    };
-    let v: Value = serde_json::from_str(&line).unwrap();
-    let deg = v["left"]
-        .as_i64()
-        .unwrap()
-        .abs()
-        .max(v["right"].as_i64().unwrap().abs());
-    assert!(
-        deg > 0 && deg < 3600,
-        "the motion was cut short: {deg} degrees"
+    kill_host_and_check_the_motors_stop(
+        &dir,
+        &format!("serial:{}", bridge.pty.display()),
+        &truth,
+        250,
     );
-    // The bridge runs the brick at about 360 deg/s for this speed (power 40 × 9 deg/s).
-    let ran = Duration::from_secs_f64(deg as f64 / 360.0);
-    assert!(
-        ran <= killed_after + Duration::from_millis(200 + 250),
-        "ran {ran:?}, host killed after {killed_after:?}"
-    );
-    drop(bridge);
-    drop(brick);
 }
 
 #[test]
