@@ -139,10 +139,6 @@ fn run(args: Args) -> Result<()> {
             None
         }
         Personality::Nxt => {
-            if args.faults.is_some() {
-                // The injector works on lad protocol frames, which an NXT link does not carry.
-                anyhow::bail!("--faults needs --personality robot");
-            }
             let mut ports = args.nxt_ports.unwrap_or_default();
             ports.reverse = args.nxt_reverse;
             let config = NxtConfig {
@@ -182,9 +178,20 @@ fn run(args: Args) -> Result<()> {
     }
 
     let mut dispatcher = Dispatcher::new();
-    let mut faults = args.faults.as_ref().map(FaultInjector::new);
+    // LCP has no delimiter to cut frames at: there each read and each batch of replies is one
+    // segment of the injector.
+    let mut faults = args.faults.as_ref().map(|f| match brick {
+        Some(_) => FaultInjector::per_chunk(f),
+        None => FaultInjector::new(f),
+    });
     let end = if let Some(b) = brick.as_mut() {
-        sim_device::nxt::serve(&mut pty, b, args.once, Some(wake_rx.as_fd()))
+        sim_device::nxt::serve(
+            &mut pty,
+            b,
+            args.once,
+            Some(wake_rx.as_fd()),
+            faults.as_mut(),
+        )
     } else {
         pty::serve(
             &mut pty,
@@ -200,10 +207,14 @@ fn run(args: Args) -> Result<()> {
         // device made of it.
         let stats = serde_json::to_string(&f.stats()).unwrap_or_default();
         let d = dispatcher.stats();
-        eprintln!(
-            "faults: {stats} device: frames={} corrupt={} executed={} duplicates={} stale={}",
-            d.frames, d.corrupt, d.executed, d.duplicates, d.stale
-        );
+        if brick.is_some() {
+            eprintln!("faults: {stats}");
+        } else {
+            eprintln!(
+                "faults: {stats} device: frames={} corrupt={} executed={} duplicates={} stale={}",
+                d.frames, d.corrupt, d.executed, d.duplicates, d.stale
+            );
+        }
     }
     if let Some(link) = &args.link {
         pty::remove_link(link, pty.path());

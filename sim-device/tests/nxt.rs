@@ -437,3 +437,54 @@ fn the_python_library_talks_to_the_brick() {
     );
     brick.stop();
 }
+
+/// `--faults` works on the brick's link too (each read and each batch of replies is one
+/// segment, LCP having no delimiter): delays keep order and content; duplication doubles
+/// replies; a corrupted reply differs from the true one by exactly one bit, since LCP has no
+/// CRC to catch it.
+#[test]
+fn faults_perturb_the_brick_link_too() {
+    let battery = [0x05, 0x00, 0x02, 0x0B, 0x00, 0x08, 0x20];
+    let mut brick = Brick::start(&["--time-scale", "0", "--faults", "delay=20-30ms,seed=3"]);
+    for _ in 0..3 {
+        let t = Instant::now();
+        brick.write(&[0x02, 0x00, 0x00, 0x0B]);
+        assert_eq!(brick.recv(), battery);
+        assert!(t.elapsed().as_millis() >= 20, "{:?}", t.elapsed());
+    }
+    brick.stop();
+
+    let mut brick = Brick::start(&["--time-scale", "0", "--faults", "duplicate=1,seed=3"]);
+    // The request arrives twice, and each reply is delivered twice: four copies.
+    brick.write(&[0x02, 0x00, 0x00, 0x0B]);
+    for _ in 0..4 {
+        assert_eq!(brick.recv(), battery);
+    }
+    brick.stop();
+
+    let mut brick = Brick::start(&["--time-scale", "0", "--faults", "corrupt=0.5,seed=3"]);
+    // A request damaged on its way in may become anything (or desynchronise the brick's
+    // framing for a while); only count replies that come back with one bit flipped.
+    let mut damaged = 0;
+    for _ in 0..60 {
+        brick.write(&[0x02, 0x00, 0x00, 0x0B]);
+        let mut fds = [PollFd::new(brick.port.as_fd(), PollFlags::POLLIN)];
+        if poll(&mut fds, PollTimeout::from(200u16)).expect("poll") == 0 {
+            continue;
+        }
+        let mut chunk = [0u8; 64];
+        let n = brick.port.read(&mut chunk).expect("read");
+        if n == battery.len() {
+            let flipped: u32 = chunk[..n]
+                .iter()
+                .zip(&battery)
+                .map(|(a, b)| (a ^ b).count_ones())
+                .sum();
+            if flipped == 1 {
+                damaged += 1;
+            }
+        }
+    }
+    assert!(damaged > 0, "no reply came back with a flipped bit");
+    drop(brick);
+}

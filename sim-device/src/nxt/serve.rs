@@ -5,6 +5,7 @@
 use std::os::fd::BorrowedFd;
 use std::time::Instant;
 
+use lad_protocol::faults::FaultInjector;
 use lad_protocol::pty::{Pty, PtyError, ReadOutcome, ServeEnd};
 use nix::errno::Errno;
 #[cfg(not(any(target_os = "linux", target_os = "android")))]
@@ -19,28 +20,59 @@ use super::NxtDevice;
 /// The loop sleeps in poll(2) until bytes arrive or [`NxtDevice::next_deadline_us`] (a reply's
 /// latency over, a motor event) passes. A truth log that cannot be written ends it with
 /// [`PtyError::Robot`].
+///
+/// With `faults` (built with [`FaultInjector::per_chunk`]: LCP has no delimiter, so each read
+/// from the host and each batch of replies is one segment), bytes in both directions pass
+/// through the injector; LCP has no CRC, so what a damaged telegram does is what a real brick
+/// would do with it.
 pub fn serve(
     pty: &mut Pty,
     device: &mut NxtDevice,
     once: bool,
     wake: Option<BorrowedFd<'_>>,
+    mut faults: Option<&mut FaultInjector>,
 ) -> Result<ServeEnd, PtyError> {
     let clock = Instant::now();
     // Wall µs since start: the device's clock. u64 µs lasts 584,000 years.
     let now = || u64::try_from(clock.elapsed().as_micros()).unwrap_or(u64::MAX);
     let mut buf = [0u8; 4096];
+    // Replies that made it through the injector, waiting for the pty.
+    let mut out: Vec<u8> = Vec::new();
     loop {
-        device.poll(now());
+        let t = now();
+        if let Some(f) = faults.as_deref_mut() {
+            f.to_device.release(t, |b| device.handle_input(b, t));
+        }
+        device.poll(t);
         if let Some(e) = device.failure() {
             return Err(PtyError::Robot(e));
         }
-        if flush(pty, device.output_mut())?.is_none() && !pty.holds_slave() {
+        let queue = match faults.as_deref_mut() {
+            Some(f) => {
+                let replies = std::mem::take(device.output_mut());
+                if !replies.is_empty() {
+                    f.to_host.push(&replies, t);
+                }
+                f.to_host.release(t, |b| out.extend_from_slice(b));
+                &mut out
+            }
+            None => device.output_mut(),
+        };
+        let pending = !queue.is_empty();
+        if flush(pty, queue)?.is_none() && !pty.holds_slave() {
             device.finish(now());
             return Ok(ServeEnd::HostHungUp);
         }
-        let timeout_us = device.next_deadline_us().map(|d| d.saturating_sub(now()));
+        let deadline = match (
+            device.next_deadline_us(),
+            faults.as_deref().and_then(FaultInjector::next_release),
+        ) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        };
+        let timeout_us = deadline.map(|d| d.saturating_sub(now()));
         let mut events = PollFlags::POLLIN;
-        if !device.output_mut().is_empty() {
+        if pending {
             events |= PollFlags::POLLOUT;
         }
         let mut fds = vec![PollFd::new(pty.master(), events)];
@@ -70,7 +102,14 @@ pub fn serve(
                             // A host is here: from now on its hang-up must be seen.
                             pty.release_slave();
                         }
-                        device.handle_input(&buf[..n], now());
+                        let t = now();
+                        match faults.as_deref_mut() {
+                            Some(f) => {
+                                f.to_device.push(&buf[..n], t);
+                                f.to_device.release(t, |b| device.handle_input(b, t));
+                            }
+                            None => device.handle_input(&buf[..n], t),
+                        }
                     }
                     ReadOutcome::WouldBlock => break,
                     ReadOutcome::HungUp => {
