@@ -116,6 +116,16 @@ impl<T: AsyncRead + AsyncWrite + Unpin> Probe<T> {
         }
     }
 
+    /// The last sequence number used.
+    pub fn last_seq(&self) -> u8 {
+        self.seq
+    }
+
+    /// Make `seq` the next sequence number used.
+    pub fn set_next_seq(&mut self, seq: u8) {
+        self.seq = seq.wrapping_sub(1);
+    }
+
     /// The next sequence number to use.
     pub fn next_seq(&mut self) -> u8 {
         self.seq = self.seq.wrapping_add(1);
@@ -915,4 +925,43 @@ async fn fault_checks<T: AsyncRead + AsyncWrite + Unpin>(
         section: "§2",
         outcome,
     });
+}
+
+/// After the host hung up and reopened the port (a reconnect), nothing from the old session
+/// may come back: no unsolicited bytes, and a `Move` reusing `old_seq` — the old session's
+/// last request, a `GetReport` whose cached reply is a `Report` — must be executed afresh after
+/// `Hello` (answered `NotArmed`, not with the cached report, and not moving the wheels); once
+/// re-armed, a move runs exactly once.
+pub async fn reconnect_without_replay<T: AsyncRead + AsyncWrite + Unpin>(
+    probe: &mut Probe<T>,
+    old_seq: u8,
+) -> CheckResult {
+    let outcome = async {
+        probe.expect_silence(SILENCE).await.map_err(|e| format!("after reopening: {e}"))?;
+        match probe.call(Command::Hello { version: PROTOCOL_VERSION }).await {
+            Ok(Response::Hello(_)) => {}
+            other => return Err(format!("Hello after reconnect: {other:?}")),
+        }
+        probe.set_next_seq(old_seq);
+        let speed = 100;
+        expect_error(probe.call(Command::Move { left: 20, right: 20, speed }).await, ErrorCode::NotArmed)
+            .map_err(|e| format!("the old session's seq {old_seq} after Hello: {e}"))?;
+        let r = report(probe.call(Command::GetReport).await)?;
+        if (r.left, r.right) != (0, 0) {
+            return Err(format!("wheels moved after the reconnect: {r:?}"));
+        }
+        report(probe.call(Command::ArmWatchdog { period_ms: 1000 }).await)?;
+        let m = report(probe.call(Command::Move { left: 20, right: 20, speed }).await)?;
+        if !near(m.left, 20) || !near(m.right, 20) {
+            return Err(format!("after re-arming, a move was not executed once: {m:?}"));
+        }
+        let _ = probe.call(Command::Stop).await;
+        Ok(format!("silent after reopening; seq {old_seq} executed afresh (NotArmed), one move once re-armed"))
+    }
+    .await;
+    CheckResult {
+        name: "reconnect without replay",
+        section: "§6",
+        outcome,
+    }
 }

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{bail, Context};
-use lad::conformance::{run_all, Probe, Retransmit};
+use lad::conformance::{reconnect_without_replay, run_all, Probe, Retransmit};
 use lad::robot_spec::{open_serial, RobotSpec, SimOptions};
 use lad_protocol::faults::FaultConfig;
 
@@ -46,7 +46,24 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             probe =
                 probe.retransmitting(Retransmit::for_delay(Duration::from_millis(f.delay_max_ms)));
         }
-        let (info, results) = run_all(&mut probe).await;
+        let (info, mut results) = run_all(&mut probe).await;
+        if info.is_some() {
+            // The host hangs up and comes back, as after a cable glitch or a lad restart. Its
+            // last request is a GetReport, so a replayed cache would answer with a Report.
+            let _ = probe.call(lad_protocol::Command::GetReport).await;
+            let old_seq = probe.last_seq();
+            let (retransmissions, corrupt_in) = (probe.retransmissions, probe.corrupt_in);
+            drop(probe);
+            let mut again = Probe::new(open_serial(&path, baud)?);
+            if let Some(f) = &args.faults {
+                again = again
+                    .retransmitting(Retransmit::for_delay(Duration::from_millis(f.delay_max_ms)));
+            }
+            results.push(reconnect_without_replay(&mut again, old_seq).await);
+            probe = again;
+            probe.retransmissions += retransmissions;
+            probe.corrupt_in += corrupt_in;
+        }
         println!(
             "lad conformance: protocol v{} against {} ({})",
             lad_protocol::PROTOCOL_VERSION,
