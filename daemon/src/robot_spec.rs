@@ -18,6 +18,7 @@ use lad_protocol::device::Dispatcher;
 use lad_protocol::faults::{FaultConfig, FaultInjector, FaultStats};
 use lad_protocol::host::LinkConfig;
 use lad_protocol::pty::{Pty, PtyError, ServeEnd};
+use lad_protocol::robot::Robot;
 use nxt_bridge::{BluetoothSerial, BridgeConfig, NxtRobot, Transport, Usb};
 use sim_device::{Noise, Sim, SimRobot};
 use thiserror::Error;
@@ -219,33 +220,11 @@ impl Emulator {
             })?;
             robot = robot.with_truth_log(Box::new(std::io::BufWriter::new(f)));
         }
-        let mut pty = Pty::open().map_err(|e| RobotError::EmulatorStart(e.to_string()))?;
-        let path = pty.path().to_owned();
-        let (wake_rx, wake_tx) = std::io::pipe()
-            .map_err(|e| RobotError::EmulatorStart(format!("cannot create a pipe: {e}")))?;
-        let mut faults = opts.faults.as_ref().map(FaultInjector::new);
-        let thread = std::thread::Builder::new()
-            .name("sim-device".into())
-            .spawn(move || {
-                let mut dispatcher = Dispatcher::new();
-                let end = lad_protocol::pty::serve(
-                    &mut pty,
-                    &mut dispatcher,
-                    &mut robot,
-                    false,
-                    Some(wake_rx.as_fd()),
-                    faults.as_mut(),
-                );
-                (end, faults.map(|f| f.stats()))
-            })
-            .map_err(|e| {
-                RobotError::EmulatorStart(format!("cannot start the emulator thread: {e}"))
-            })?;
-        Ok(Emulator {
-            pty: path,
-            wake: Some(wake_tx),
-            thread: Some(thread),
-        })
+        Self::serve_on_pty(
+            "sim-device",
+            robot,
+            opts.faults.as_ref().map(FaultInjector::new),
+        )
     }
 
     /// Stop the emulator; returns what its fault injector did, if it had one.
@@ -269,15 +248,24 @@ impl Emulator {
     /// Serve an opened NXT brick (the `nxt-bridge` library) on a fresh pty from a thread of
     /// this process, exactly as the `nxt-bridge` binary would. It takes the emulator's place in
     /// a [`Connection`]: either way a device thread behind a pty, stopped when dropped.
-    pub fn nxt_bridge(
-        mut robot: NxtRobot<Box<dyn Transport + Send>>,
+    pub fn nxt_bridge(robot: NxtRobot<Box<dyn Transport + Send>>) -> Result<Emulator, RobotError> {
+        Self::serve_on_pty("nxt-bridge", robot, None)
+    }
+
+    /// Serve `robot` with the protocol's dispatcher on a fresh pty from a thread named `name`,
+    /// until the returned handle is stopped or dropped.
+    fn serve_on_pty<R: Robot + Send + 'static>(
+        name: &str,
+        mut robot: R,
+        mut faults: Option<FaultInjector>,
     ) -> Result<Emulator, RobotError> {
         let mut pty = Pty::open().map_err(|e| RobotError::EmulatorStart(e.to_string()))?;
         let path = pty.path().to_owned();
         let (wake_rx, wake_tx) = std::io::pipe()
             .map_err(|e| RobotError::EmulatorStart(format!("cannot create a pipe: {e}")))?;
+        let label = name.to_owned();
         let thread = std::thread::Builder::new()
-            .name("nxt-bridge".into())
+            .name(name.into())
             .spawn(move || {
                 let mut dispatcher = Dispatcher::new();
                 let end = lad_protocol::pty::serve(
@@ -286,16 +274,17 @@ impl Emulator {
                     &mut robot,
                     false,
                     Some(wake_rx.as_fd()),
-                    None,
+                    faults.as_mut(),
                 );
                 if let Err(PtyError::Robot(why)) = &end {
-                    // The host only sees the pty close; this line says why (a silent brick).
-                    eprintln!("lad: nxt-bridge: {why}");
+                    // The host only sees the pty close; this line says why (a silent brick,
+                    // a truth log that cannot be written).
+                    eprintln!("lad: {label}: {why}");
                 }
-                (end, None)
+                (end, faults.map(|f| f.stats()))
             })
             .map_err(|e| {
-                RobotError::EmulatorStart(format!("cannot start the nxt-bridge thread: {e}"))
+                RobotError::EmulatorStart(format!("cannot start the {name} thread: {e}"))
             })?;
         Ok(Emulator {
             pty: path,

@@ -375,7 +375,7 @@ fn pass_replies(
 /// timeout keeps a real-time `Move` reply within µs of the motion's end instead of up to 1 ms
 /// late; elsewhere poll's milliseconds, rounded up so the deadline is never missed early.
 #[cfg(any(target_os = "linux", target_os = "android"))]
-fn wait(fds: &mut [PollFd<'_>], timeout_us: Option<u64>) -> nix::Result<i32> {
+pub fn wait(fds: &mut [PollFd<'_>], timeout_us: Option<u64>) -> nix::Result<i32> {
     use nix::sys::time::TimeSpec;
     let ts = timeout_us.map(|us| {
         // Capped at a day: the loop just comes round again.
@@ -385,8 +385,9 @@ fn wait(fds: &mut [PollFd<'_>], timeout_us: Option<u64>) -> nix::Result<i32> {
     nix::poll::ppoll(fds, ts, None)
 }
 
+/// poll(2) for at most `timeout_us` (forever if `None`), in milliseconds rounded up.
 #[cfg(not(any(target_os = "linux", target_os = "android")))]
-fn wait(fds: &mut [PollFd<'_>], timeout_us: Option<u64>) -> nix::Result<i32> {
+pub fn wait(fds: &mut [PollFd<'_>], timeout_us: Option<u64>) -> nix::Result<i32> {
     let timeout = match timeout_us {
         None => PollTimeout::NONE,
         Some(us) => PollTimeout::from(u16::try_from(us.div_ceil(1000)).unwrap_or(u16::MAX)),
@@ -394,8 +395,9 @@ fn wait(fds: &mut [PollFd<'_>], timeout_us: Option<u64>) -> nix::Result<i32> {
     poll(fds, timeout)
 }
 
-/// Write as much of `queue` as the pty takes. `Ok(None)`: the host hung up.
-fn flush(pty: &Pty, queue: &mut Vec<u8>) -> Result<Option<()>, PtyError> {
+/// Write as much of `queue` as the pty takes, removing what was written. `Ok(None)`: the
+/// host hung up (the queue is then cleared).
+pub fn flush(pty: &Pty, queue: &mut Vec<u8>) -> Result<Option<()>, PtyError> {
     let mut written = 0;
     while written < queue.len() {
         match pty.write(&queue[written..])? {

@@ -6,10 +6,8 @@ use std::os::fd::BorrowedFd;
 use std::time::Instant;
 
 use lad_protocol::faults::FaultInjector;
-use lad_protocol::pty::{Pty, PtyError, ReadOutcome, ServeEnd};
+use lad_protocol::pty::{flush, wait, Pty, PtyError, ReadOutcome, ServeEnd};
 use nix::errno::Errno;
-#[cfg(not(any(target_os = "linux", target_os = "android")))]
-use nix::poll::{poll, PollTimeout};
 use nix::poll::{PollFd, PollFlags};
 
 use super::NxtDevice;
@@ -125,44 +123,4 @@ pub fn serve(
             }
         }
     }
-}
-
-/// poll(2) for at most `timeout_us` (forever if `None`); ppoll on Linux for µs precision, so a
-/// delayed reply leaves within µs of its due time.
-#[cfg(any(target_os = "linux", target_os = "android"))]
-fn wait(fds: &mut [PollFd<'_>], timeout_us: Option<u64>) -> nix::Result<i32> {
-    use nix::sys::time::TimeSpec;
-    let ts = timeout_us.map(|us| {
-        // Capped at a day: the loop just comes round again.
-        let us = us.min(86_400_000_000);
-        TimeSpec::from_duration(std::time::Duration::from_micros(us))
-    });
-    nix::poll::ppoll(fds, ts, None)
-}
-
-#[cfg(not(any(target_os = "linux", target_os = "android")))]
-fn wait(fds: &mut [PollFd<'_>], timeout_us: Option<u64>) -> nix::Result<i32> {
-    let timeout = match timeout_us {
-        None => PollTimeout::NONE,
-        // Rounded up so a deadline is never missed early.
-        Some(us) => PollTimeout::from(u16::try_from(us.div_ceil(1000)).unwrap_or(u16::MAX)),
-    };
-    poll(fds, timeout)
-}
-
-/// Write as much of `queue` as the pty takes. `Ok(None)`: the host hung up.
-fn flush(pty: &Pty, queue: &mut Vec<u8>) -> Result<Option<()>, PtyError> {
-    let mut written = 0;
-    while written < queue.len() {
-        match pty.write(&queue[written..])? {
-            Some(0) => break,
-            Some(n) => written += n,
-            None => {
-                queue.clear();
-                return Ok(None);
-            }
-        }
-    }
-    queue.drain(..written);
-    Ok(Some(()))
 }
