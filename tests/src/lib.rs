@@ -105,3 +105,17 @@ pub fn temp_dir(name: &str) -> PathBuf {
     std::fs::create_dir_all(&base).expect("create temp dir");
     base
 }
+
+/// Wait (by polling the file, not by guessing a delay) until `log` holds at least `lines`
+/// complete lines; fails after 30 s.
+pub fn wait_for_lines(log: &std::path::Path, lines: usize) {
+    let started = std::time::Instant::now();
+    while std::fs::read_to_string(log).map_or(0, |t| t.lines().count()) < lines {
+        assert!(
+            started.elapsed().as_secs() < 30,
+            "{} never reached {lines} lines",
+            log.display()
+        );
+        std::thread::yield_now();
+    }
+}

@@ -138,14 +138,7 @@ fn device_killed_mid_run_is_detected_and_the_files_stay_valid() {
         .spawn()
         .unwrap();
     let log = out.join("trajectory.jsonl");
-    let started = Instant::now();
-    while std::fs::read_to_string(&log).map_or(0, |t| t.lines().count()) < 3 {
-        assert!(
-            started.elapsed() < Duration::from_secs(30),
-            "no steps logged"
-        );
-        std::thread::yield_now();
-    }
+    wait_for_lines(&log, 3);
     let killed = Instant::now();
     drop(dev); // SIGKILL of the emulator: the pty disappears under lad
     let status = lad.wait().unwrap();
@@ -191,14 +184,7 @@ fn lad_killed_mid_run_leaves_a_valid_log() {
         .spawn()
         .unwrap();
     let log = out.join("trajectory.jsonl");
-    let started = Instant::now();
-    while std::fs::read_to_string(&log).map_or(0, |t| t.lines().count()) < 5 {
-        assert!(
-            started.elapsed() < Duration::from_secs(30),
-            "no steps logged"
-        );
-        std::thread::yield_now();
-    }
+    wait_for_lines(&log, 5);
     lad.kill().unwrap();
     lad.wait().unwrap();
     let text = std::fs::read_to_string(&log).unwrap();
@@ -266,14 +252,7 @@ fn reconnect_resumes_without_replaying_the_interrupted_command() {
         .spawn()
         .unwrap();
     let log = out.join("trajectory.jsonl");
-    let started = Instant::now();
-    while std::fs::read_to_string(&log).map_or(0, |t| t.lines().count()) < 5 {
-        assert!(
-            started.elapsed() < Duration::from_secs(30),
-            "no steps logged"
-        );
-        std::thread::yield_now();
-    }
+    wait_for_lines(&log, 5);
     drop(first); // the robot is unplugged mid-run…
     let _second = device(&t2); // … and comes back on the same path
     let status = lad.wait().unwrap();

@@ -139,11 +139,7 @@ fn ctrl_c_stops_and_completes_the_files() {
         .unwrap();
     // Wait (by polling the log, not by guessing a delay) until a few steps are on disk.
     let log = out.join("trajectory.jsonl");
-    let started = std::time::Instant::now();
-    while std::fs::read_to_string(&log).map_or(0, |t| t.lines().count()) < 3 {
-        assert!(started.elapsed().as_secs() < 30, "no steps logged");
-        std::thread::yield_now();
-    }
+    wait_for_lines(&log, 3);
     let pid = child.id().to_string();
     assert!(Command::new("kill")
         .args(["-INT", &pid])
