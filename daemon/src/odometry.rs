@@ -9,7 +9,7 @@
 //! transform of each pair is computed once and cached; the heading is kept as a unit complex
 //! number, so a cached step costs a few multiplications and no trigonometry.
 
-use nalgebra::{Isometry2, UnitComplex, Vector2};
+use nalgebra::{Isometry2, Vector2};
 use serde::{Deserialize, Serialize};
 
 /// Robot geometry in centimetres and encoder ticks.
@@ -37,23 +37,12 @@ impl Geometry {
         self.wheel_radius * std::f64::consts::TAU / f64::from(self.ticks_per_rev)
     }
 
-    /// The exact body-frame transform of a motion that turned the wheels by the given ticks.
+    /// The exact body-frame transform of a motion that turned the wheels by the given ticks:
+    /// the same closed form of Eq. 9 the emulator's physics moves the robot with, so that
+    /// without noise odometry and truth agree.
     pub fn arc(&self, left: i32, right: i32) -> Isometry2<f64> {
         let k = self.cm_per_tick();
-        let sl = k * f64::from(left);
-        let sr = k * f64::from(right);
-        let ds = 0.5 * (sl + sr);
-        let dtheta = (sr - sl) / self.axle_track;
-        // x = −R(1 − cos dθ) = −ds·(1 − cos dθ)/dθ and y = R sin dθ = ds·sin dθ/dθ, written with
-        // ratios that stay accurate as dθ → 0 (a straight move) instead of dividing by dθ.
-        let (x, y) = if dtheta.abs() < 1e-9 {
-            (-ds * dtheta * 0.5, ds)
-        } else {
-            let half = 0.5 * dtheta;
-            let s = half.sin();
-            (-ds * 2.0 * s * s / dtheta, ds * dtheta.sin() / dtheta)
-        };
-        Isometry2::from_parts(Vector2::new(x, y).into(), UnitComplex::new(dtheta))
+        sim_device::physics::arc_delta(k * f64::from(left), k * f64::from(right), self.axle_track)
     }
 }
 
